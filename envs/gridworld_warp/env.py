@@ -39,6 +39,8 @@ class GridWorldConfig:
     """Static configuration of a GridWorld. ``layout`` is a layout name or a text layout (``maps.py``)."""
 
     layout: str = "four_rooms"
+    room_shapes: tuple[tuple[str, str], ...] = ()
+    """``(letter, shape)`` pairs for a text layout's rooms; named layouts come with their own."""
     num_rays: int = 32
     max_range: float = 20.0
     """In cells. 20 is long range (an observation nearly identifies the cell); about 3 is short range."""
@@ -101,7 +103,7 @@ class GridWorld:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
         self.config = config
         self.num_envs = num_envs
-        self.layout = make_layout(config.layout)
+        self.layout = make_layout(config.layout, dict(config.room_shapes) or None)
         self.height, self.width = self.layout.shape
         self.spec = EnvSpec(
             name="gridworld",

@@ -45,13 +45,13 @@ def lidar_kernel(
     if is_blocked(walls, row, col):
         dist[env, k] = 0.0
         return
-    step_x = int(-1)
-    up_x = int(0)
+    step_x = -1
+    up_x = 0
     if dx > 0.0:
         step_x = 1
         up_x = 1
-    step_y = int(-1)
-    up_y = int(0)
+    step_y = -1
+    up_y = 0
     if dy > 0.0:
         step_y = 1
         up_y = 1

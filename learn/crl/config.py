@@ -1,0 +1,185 @@
+"""Typed, frozen configuration of contrastive RL (one dataclass per component; checks in ``__post_init__``).
+
+``CRLConfig`` is what ``make_train`` takes; the CLI (``learn/crl/train.py``) is ``tyro`` over it. ``PRESETS``
+holds the default config per env, a tiny one for tests and a paper-scale one (a GPU preset).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from envs.gridworld_warp import GridWorldConfig
+
+GoalMode = Literal["observational", "latent_single", "latent_sequence"]
+"""Which goals the agent is conditioned on and relabels with.
+
+``observational``: raw observations (the env's ``goal``; future single observations in hindsight), no goal
+space. ``latent_single``: the goal space's encoding of one observation (a length-1 sequence).
+``latent_sequence``: as ``latent_single``, and a fraction of the relabeled goals are encodings of future
+sequences of random length from the same episode.
+"""
+
+
+def _positive_int(what: str, value) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"{what} must be a positive int, got {value!r}")
+
+
+def _positive(what: str, value) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or value <= 0:
+        raise ValueError(f"{what} must be a positive number, got {value!r}")
+
+
+def _choice(what: str, value, choices) -> None:
+    if value not in choices:
+        raise ValueError(f"unknown {what} {value!r}; valid choices: {', '.join(map(repr, choices))}")
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    """Critic ``phi(s, a)``, ``psi(g)`` and actor sizes (paper A.3)."""
+
+    repr_dim: int = 32
+    """Size of the contrastive representations ``phi(s, a)`` and ``psi(g)``."""
+    critic_hidden: tuple[int, ...] = (256, 256)
+    actor_hidden: tuple[int, ...] = (256, 256)
+    energy: Literal["dot", "l2"] = "l2"
+    """Critic logits: ``phi . psi`` (Eysenbach et al. 2022) or ``-|phi - psi|`` (Zheng et al. 2024)."""
+    image_features: int = 256
+    """Nature-CNN features for image observations."""
+
+    def __post_init__(self):
+        _positive_int("repr_dim", self.repr_dim)
+        for what, widths in (("critic_hidden", self.critic_hidden), ("actor_hidden", self.actor_hidden)):
+            if not widths or any(not isinstance(w, int) or w < 1 for w in widths):
+                raise ValueError(f"{what} must be a non-empty tuple of positive ints, got {widths!r}")
+        _choice("energy", self.energy, ("dot", "l2"))
+        _positive_int("image_features", self.image_features)
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    """Critic, actor and entropy objectives."""
+
+    discount: float = 0.99
+    """Relabeled goals are ``k >= 1`` steps ahead with probability ``~ discount^(k-1)`` (truncated to the episode)."""
+    logsumexp_penalty: float = 0.1
+    """Weight of ``mean(logsumexp(logits, axis=1)^2)`` in the InfoNCE critic loss."""
+    free_bits: float = 1.0
+    """Discrete actions: the KL(pi || uniform) is only penalised above this many nats."""
+    kl_coef: float = 1.0
+    """Discrete actions: weight of ``max(KL, free_bits)`` in the actor loss."""
+    target_entropy: float = 0.0
+    """Continuous actions: SAC adaptive entropy target."""
+    init_log_alpha: float = 0.0
+    """Continuous actions: initial log entropy temperature."""
+
+    def __post_init__(self):
+        if not 0.0 < self.discount < 1.0:
+            raise ValueError(f"discount must be in (0, 1), got {self.discount!r}")
+        if self.logsumexp_penalty < 0 or self.kl_coef < 0 or self.free_bits < 0:
+            raise ValueError("logsumexp_penalty, kl_coef and free_bits must be >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """Adam learning rates (one optimiser per parameter group) and gradient clipping."""
+
+    critic_lr: float = 3e-4
+    actor_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    goal_lr: float = 3e-4
+    max_grad_norm: float = 10.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            _positive(f.name, getattr(self, f.name))
+
+
+@dataclasses.dataclass(frozen=True)
+class CRLConfig:
+    """Everything ``make_train`` needs: env, sizes, relabeling mode, objectives and optimisers."""
+
+    env: Literal["gridworld"] = "gridworld"
+    gridworld: GridWorldConfig = GridWorldConfig()
+    """Config of the GridWorld env (used when ``env == "gridworld"``)."""
+    num_envs: int = 32
+    """Batched envs collecting experience."""
+    steps_per_update: int = 16
+    """Env steps (over all ``num_envs``) collected before each SGD step (paper A.4: 16)."""
+    updates_per_chunk: int = 100
+    """SGD steps in one call of the jitted ``update`` (its ``lax.scan`` length)."""
+    batch_size: int = 256
+    """Transitions per SGD step; the critic's logits are ``batch_size x batch_size``."""
+    buffer_capacity: int = 4096
+    """Time steps kept per env (the buffer holds ``buffer_capacity * num_envs`` transitions)."""
+    goals: GoalMode = "observational"
+    max_seq_len: int = 8
+    """``latent_sequence``: relabeled sequences have a length drawn uniformly from 1..max_seq_len."""
+    seq_fraction: float = 0.5
+    """``latent_sequence``: fraction of each batch relabeled with a sequence (the rest: single observations)."""
+    goal_batch_size: int = 256
+    """Trajectories per goal-space SGD step (paper A.3: 256)."""
+    goal_traj_len: int = 32
+    """Length of those trajectories (padded by repeating the episode's last observation, never crossing it)."""
+    eval_deterministic: bool = True
+    """Evaluate the mode of the policy (else: sample it)."""
+    network: NetworkConfig = NetworkConfig()
+    loss: LossConfig = LossConfig()
+    optim: OptimConfig = OptimConfig()
+    seed: int = 0
+
+    def __post_init__(self):
+        _choice("env", self.env, ("gridworld",))
+        _choice("goals", self.goals, ("observational", "latent_single", "latent_sequence"))
+        for name in ("num_envs", "steps_per_update", "updates_per_chunk", "batch_size", "buffer_capacity",
+                     "max_seq_len", "goal_batch_size", "goal_traj_len"):
+            _positive_int(name, getattr(self, name))
+        if self.buffer_capacity % self.steps_per_update:
+            raise ValueError(
+                f"buffer_capacity ({self.buffer_capacity}) must be a multiple of steps_per_update "
+                f"({self.steps_per_update})"
+            )
+        if self.buffer_capacity < 2 * self.episode_length + self.steps_per_update:
+            raise ValueError(
+                f"buffer_capacity ({self.buffer_capacity}) must be >= 2 * episode_length + steps_per_update "
+                f"({2 * self.episode_length + self.steps_per_update}) so that an episode never meets itself "
+                "across the ring"
+            )
+        if not 0.0 <= self.seq_fraction <= 1.0:
+            raise ValueError(f"seq_fraction must be in [0, 1], got {self.seq_fraction!r}")
+
+    @property
+    def env_kwargs(self) -> dict:
+        """Keyword arguments of ``envs.make`` for ``env`` (static Python, never passed into jitted code)."""
+        return dataclasses.asdict(self.gridworld)
+
+    @property
+    def episode_length(self) -> int:
+        """Maximum episode length of the configured env."""
+        return self.gridworld.episode_length
+
+    @property
+    def env_steps_per_update(self) -> int:
+        """Env transitions collected per SGD step (``steps_per_update * num_envs``)."""
+        return self.steps_per_update * self.num_envs
+
+
+PRESETS: dict[str, dict[str, CRLConfig]] = {
+    "gridworld": {
+        "default": CRLConfig(),
+        "tiny": CRLConfig(
+            gridworld=GridWorldConfig(layout="one_room", episode_length=20),
+            num_envs=16,
+            updates_per_chunk=50,
+            batch_size=64,
+            buffer_capacity=512,
+            network=NetworkConfig(critic_hidden=(64, 64), actor_hidden=(64, 64)),
+            goal_batch_size=16,
+            goal_traj_len=8,
+        ),
+        "paper": CRLConfig(num_envs=256, batch_size=2048, buffer_capacity=4096, updates_per_chunk=100),
+    }
+}
+"""``PRESETS[env][name]``: ``default`` (fits this 2-core CPU), ``tiny`` (tests), ``paper`` (a GPU preset)."""
