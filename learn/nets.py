@@ -58,3 +58,14 @@ class ObsEncoder(nn.Module):
         if obs_rank != 1:
             raise ValueError(f"observations must be vectors or HxWxC images, got rank {obs_rank}")
         return MLP((self.hidden, self.features), activate_last=True)(obs)
+
+
+class ImageDecoder(nn.Module):
+    """Vector -> ``f32[N, 64, 64, 3]`` in [0, 1] by transposed convolutions (the Nature CNN reversed)."""
+
+    @nn.compact
+    def __call__(self, g: jax.Array) -> jax.Array:
+        x = nn.relu(nn.Dense(8 * 8 * 64)(g)).reshape((-1, 8, 8, 64))
+        x = nn.relu(nn.ConvTranspose(64, (4, 4), strides=(2, 2))(x))  # 16x16
+        x = nn.relu(nn.ConvTranspose(32, (4, 4), strides=(2, 2))(x))  # 32x32
+        return nn.sigmoid(nn.ConvTranspose(3, (8, 8), strides=(2, 2))(x))  # 64x64

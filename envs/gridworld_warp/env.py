@@ -189,10 +189,7 @@ class GridWorld:
         n = self.num_envs
         if action.shape != (n,):
             raise ValueError(f"action must be int32[{n}], got shape {action.shape}")
-        move = jnp.asarray(MOVES)[jnp.clip(action, 0, len(MOVES) - 1)].astype(jnp.float32)  # f32[B, 2]
-        target = state.pos + move
-        blocked = self._walls.reshape(-1)[self.cell_index(target)]
-        pos = jnp.where(blocked[:, None], state.pos, target)  # f32[B, 2]
+        pos = self.move(state.pos, action)  # f32[B, 2]
         terminated = self.cell_index(pos) == self.cell_index(state.goal_pos)
         t = state.t + 1
         truncated = (t >= self.config.episode_length) & ~terminated
@@ -210,6 +207,32 @@ class GridWorld:
             final_obs=obs,
             final_pos=pos,
         )
+
+    def move(self, pos: jax.Array, action: jax.Array) -> jax.Array:
+        """Positions ``f32[..., 2]`` after ``action: int32[...]``; a move into a wall stays put."""
+        delta = jnp.asarray(MOVES)[jnp.clip(action, 0, len(MOVES) - 1)].astype(jnp.float32)  # f32[..., 2]
+        target = pos + delta
+        blocked = self._walls.reshape(-1)[self.cell_index(target)]
+        return jnp.where(blocked[..., None], pos, target)
+
+    def random_walks(self, key: jax.Array, num: int, length: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Diverse data: ``num`` uniform random starts strung into random walks of ``length`` observations.
+
+        Returns ``obs: f32[num, length, R]``, ``pos: f32[num, length, 2]`` and ``ids: int32[num, length]``, the
+        cell of each observation (an observation's identity, for exact subset labels). No goals, no resets.
+        """
+        k_start, k_walk = jax.random.split(key)
+        start = self._random_cells(k_start, num)[0]  # f32[num, 2]
+        actions = jax.random.randint(k_walk, (length - 1, num), 0, len(MOVES))
+
+        def body(pos, action):
+            nxt = self.move(pos, action)
+            return nxt, nxt
+
+        _, rest = jax.lax.scan(body, start, actions)  # f32[length-1, num, 2]
+        pos = jnp.concatenate([start[None], rest]).swapaxes(0, 1)  # f32[num, length, 2]
+        obs = self.observe(pos.reshape(-1, 2)).reshape(num, length, -1)
+        return obs, pos, self.cell_index(pos)
 
     def sample_states(self, key: jax.Array, n: int) -> GridWorldState:
         """``n`` states with the agent on free cells drawn uniformly, independent of any policy."""

@@ -1,0 +1,223 @@
+"""Goal spaces: pair labels, straight-through latents, masking, learning the subset relation, join / meet,
+reward encoding."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from eval.metrics import roc_auc
+from learn.energy import (
+    KINDS,
+    GoalModelConfig,
+    PairConfig,
+    PairSampler,
+    RewardEncodingConfig,
+    encode_reward,
+    make_goal_space,
+    score,
+)
+from learn.energy.diagnostics import heldout_pair_metrics, single_goals
+from learn.energy.paper import PaperNet, straight_through
+from learn.energy.train import TrainConfig, make_update
+
+# ------------------------------------------------------------------------------------------------ pairs
+NUM_TRAJ, LENGTH = 12, 32
+SAMPLER = PairSampler(PairConfig(max_x=8, max_y=24, max_pieces=6))
+sample_pairs = jax.jit(lambda key, ids: SAMPLER(key, ids, 256))
+
+
+def python_contained(ids, x_idx, x_mask, y_idx, y_mask):
+    flat = ids.reshape(-1)
+    return np.array([
+        set(flat[xi[xm]]) <= set(flat[yi[ym]]) for xi, xm, yi, ym in zip(x_idx, x_mask, y_idx, y_mask)
+    ])  # fmt: skip
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), num_values=st.sampled_from([6, 40, 10_000]))
+def test_pair_labels_are_exact_containment(seed, num_values):
+    """Every positive is contained and every negative is not, checked with Python sets; with many repeated
+    identities (random walks revisiting cells) as well as with all-distinct ones."""
+    rng = np.random.default_rng(seed)
+    ids = rng.integers(0, num_values, size=(NUM_TRAJ, LENGTH)).astype(np.int32)
+    p = jax.tree.map(np.asarray, sample_pairs(jax.random.key(seed), ids))
+    truth = python_contained(ids, p.x_idx, p.x_mask, p.y_idx, p.y_mask)
+    np.testing.assert_array_equal(p.label > 0.5, truth)
+    for idx, mask in ((p.x_idx, p.x_mask), (p.y_idx, p.y_mask)):
+        assert mask[:, 0].all(), "every side holds at least one observation"
+        assert np.all(np.diff(mask.astype(int), axis=1) <= 0), "valid steps come first"
+        assert idx.min() >= 0 and idx.max() < NUM_TRAJ * LENGTH
+
+
+def test_pair_kinds_with_distinct_observations():
+    """With no repeated observations the kinds have their intended labels, and segments stay in one trajectory."""
+    ids = np.arange(NUM_TRAJ * LENGTH, dtype=np.int32).reshape(NUM_TRAJ, LENGTH)
+    p = jax.tree.map(np.asarray, sample_pairs(jax.random.key(0), ids))
+    label = {name: p.label[p.kind == i] for i, name in enumerate(KINDS)}
+    for name in ("subsegment", "composite"):
+        assert label[name].size and (label[name] == 1).all(), name
+    for name in ("reversed", "disjoint", "cross"):
+        assert label[name].size and (label[name] == 0).all(), name
+    for name in ("bag", "single"):
+        assert 0.3 < label[name].mean() < 0.8, name
+    sub = p.kind == KINDS.index("subsegment")
+    xi, xm = p.x_idx[sub], p.x_mask[sub]
+    for row, m in zip(xi, xm):
+        seg = row[m]
+        assert len(set(seg // LENGTH)) == 1 and np.all(np.diff(seg) == 1)
+    lengths_x = p.x_mask.sum(1)[p.kind == KINDS.index("cross")]
+    lengths_y = p.y_mask.sum(1)[p.kind == KINDS.index("cross")]
+    assert np.mean(lengths_x == lengths_y) > 0.4, "half the cross-trajectory negatives are length-matched"
+
+
+def test_pair_config_validates():
+    with pytest.raises(ValueError, match="weights"):
+        PairConfig(weights=(1.0,))
+    with pytest.raises(ValueError, match="max_x"):
+        PairConfig(max_x=1)
+    with pytest.raises(ValueError, match="lattice"):
+        GoalModelConfig(kind="hyperbolic")
+
+
+# ------------------------------------------------------------------------------------- a synthetic world
+NUM_CELLS, OBS_DIM, TRAJ_LEN = 24, 8, 24
+
+
+def ring_walks(key, num):
+    """Random walks on a ring of cells; each cell's observation is a fixed random vector."""
+    k_obs, k_start, k_step = jax.random.split(key, 3)
+    cell_obs = jax.random.normal(jax.random.key(7), (NUM_CELLS, OBS_DIM))
+    start = jax.random.randint(k_start, (num, 1), 0, NUM_CELLS)
+    steps = jax.random.choice(k_step, jnp.array([-1, 1]), (num, TRAJ_LEN - 1))
+    cells = (start + jnp.concatenate([jnp.zeros((num, 1), jnp.int32), jnp.cumsum(steps, 1)], 1)) % NUM_CELLS
+    return cell_obs[cells], cells.astype(jnp.int32), cell_obs
+
+
+def small_config(kind, **kw):
+    return GoalModelConfig(kind=kind, obs_features=64, hidden=64, gru_size=64, lattice_dim=64, batch_size=128,
+                           learning_rate=1e-3, warmup_env_steps=0,
+                           pairs=PairConfig(max_x=8, max_y=20, max_pieces=5), **kw)  # fmt: skip
+
+
+def train_small(kind, updates, seed=0, **kw):
+    cfg = small_config(kind, **kw)
+    space = make_goal_space(cfg, (OBS_DIM,))
+    obs, ids, cell_obs = ring_walks(jax.random.key(seed), 200)
+    tcfg = TrainConfig(goal=cfg, num_trajectories=200, trajectories_per_update=32, updates=updates, chunk=updates)
+    params = space.init(jax.random.key(seed + 1))
+    tx, update = make_update(space, tcfg)
+    params, _, metrics = update(params, tx.init(params), jnp.int32(0), jax.random.key(seed + 2), obs, ids)
+    return space, params, cell_obs
+
+
+@pytest.fixture(scope="module")
+def lattice():
+    return train_small("lattice", 400)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return train_small("paper", 300)
+
+
+def test_lattice_learns_the_subset_relation(lattice):
+    space, params, _ = lattice
+    obs, ids, _ = ring_walks(jax.random.key(99), 100)  # held out
+    metrics = heldout_pair_metrics(space, params, space.sampler, jax.random.key(5), obs, ids, n=1024)
+    assert metrics["acc"] >= 0.9, metrics
+
+
+def test_paper_space_learns_above_chance(paper):
+    space, params, _ = paper
+    obs, ids, _ = ring_walks(jax.random.key(99), 100)
+    metrics = heldout_pair_metrics(space, params, space.sampler, jax.random.key(5), obs, ids, n=1024)
+    assert metrics["acc"] >= 0.65, metrics
+
+
+def test_paper_codes_are_one_hot_and_straight_through_has_gradients(paper):
+    space, params, cell_obs = paper
+    g = np.asarray(single_goals(space, params, cell_obs))
+    blocks = g.reshape(len(g), 16, 16)
+    assert set(np.unique(g)) <= {0.0, 1.0}
+    np.testing.assert_array_equal(blocks.sum(-1), 1.0)
+
+    def loss(params):
+        feats = space.net.apply(params, cell_obs[:, None], method=PaperNet.features)
+        logits = space.net.apply(params, feats, jnp.ones((NUM_CELLS, 1), bool), method=PaperNet.logits)
+        code = straight_through(jax.random.key(0), logits).reshape(NUM_CELLS, -1)
+        return jnp.sum(space.net.apply(params, code, code[::-1], method=PaperNet.energy_logit))
+
+    grads = jax.grad(loss)(params)["params"]
+    head = jax.tree.leaves(grads["head"])
+    gru = jax.tree.leaves(grads["gru"])
+    assert max(float(jnp.abs(x).max()) for x in head) > 0, "no gradient reached the latent head"
+    assert max(float(jnp.abs(x).max()) for x in gru) > 0, "no gradient reached the GRU"
+
+
+@pytest.mark.parametrize("which", ["lattice", "paper"])
+def test_padding_does_not_change_the_goal(which, request):
+    space, params, cell_obs = request.getfixturevalue(which)
+    seq = cell_obs[:5][None]  # f32[1, 5, D]
+    padded = jnp.concatenate([seq, jnp.full((1, 7, OBS_DIM), 123.0)], axis=1)
+    mask = jnp.arange(12)[None] < 5
+    np.testing.assert_allclose(space.encode(params, padded, mask), space.encode(params, seq, jnp.ones((1, 5), bool)),
+                               atol=1e-5)  # fmt: skip
+
+
+def test_lattice_join_and_meet(lattice):
+    space, params, cell_obs = lattice
+    g = single_goals(space, params, cell_obs[:2])
+    top, e_top = space.join(params, g)
+    np.testing.assert_allclose(e_top, 1.0)  # both below the join, exactly
+    bottom, e_bottom = space.meet(params, g)
+    np.testing.assert_allclose(e_bottom, 1.0)
+    e_start_up = space.energy(params, g, g[::-1])  # each start against the other
+    assert np.all(np.asarray(e_top) >= np.asarray(e_start_up) - 1e-6)
+    # The join of a set is the goal of the set as a sequence.
+    np.testing.assert_allclose(top[0], space.encode(params, cell_obs[None, :2], jnp.ones((1, 2), bool))[0], rtol=1e-6)
+
+
+def test_paper_join_and_meet_beat_their_starts(paper):
+    space, params, cell_obs = paper
+    g = single_goals(space, params, cell_obs[:2])
+    starts = jax.nn.one_hot(jax.random.randint(jax.random.key(3), (8, 16), 0, 16), 16).reshape(8, -1)
+    up, e_up = space.join(params, g, jax.random.key(4))
+    base_up = space.energy(params, g[None], starts[:, None]).sum(1)
+    assert float(np.asarray(e_up).sum(1).max()) > float(base_up.max())
+    down, e_down = space.meet(params, g, jax.random.key(5))
+    base_down = space.energy(params, starts[:, None], g[None]).sum(1)
+    assert float(np.asarray(e_down).sum(1).max()) > float(base_down.max())
+
+
+# -------------------------------------------------------------------------------------- reward encoding
+def test_reward_encoding_separates_a_region(lattice):
+    space, params, cell_obs = lattice
+    reward = (jnp.arange(NUM_CELLS) < 6).astype(jnp.float32)  # an arc of the ring
+    goals = single_goals(space, params, cell_obs)
+    for cfg in (RewardEncodingConfig(method="join"), RewardEncodingConfig(steps=300)):
+        target, _ = encode_reward(space, params, goals, reward, jax.random.key(0), cfg)
+        auc = roc_auc(np.asarray(score(space, params, goals, target)), reward)
+        assert auc >= 0.9, (cfg.method, auc)
+    obs_space = make_goal_space(small_config("observational"), (OBS_DIM,))
+    target, info = encode_reward(obs_space, {}, cell_obs, reward, jax.random.key(0), RewardEncodingConfig(steps=200))
+    assert np.isfinite(np.asarray(target)).all() and np.isfinite(float(info["loss"]))
+
+
+def test_join_is_only_for_the_lattice(paper):
+    space, params, cell_obs = paper
+    with pytest.raises(ValueError, match="lattice"):
+        encode_reward(space, params, single_goals(space, params, cell_obs), jnp.ones(NUM_CELLS), jax.random.key(0),
+                      RewardEncodingConfig(method="join"))  # fmt: skip
+
+
+def test_roc_auc():
+    assert roc_auc([0.1, 0.2, 0.8, 0.9], [0, 0, 1, 1]) == 1.0
+    assert roc_auc([0.9, 0.8, 0.2, 0.1], [0, 0, 1, 1]) == 0.0
+    assert roc_auc([0.5, 0.5, 0.5, 0.5], [0, 1, 0, 1]) == 0.5
+    with pytest.raises(ValueError):
+        roc_auc([0.1, 0.2], [1, 1])
