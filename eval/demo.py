@@ -1,24 +1,32 @@
 """The main job, ``make demo``: the GridWorld pipeline at a size that runs on a laptop CPU.
 
-Writes PNGs and JSON under ``--out`` (default ``runs/demo``): ``gridworld/rollouts.{png,json}`` (the map, LiDAR
-rays, a random and a shortest-path agent).
+Writes PNGs and JSON under ``--out`` (default ``runs/demo``), in ``gridworld/``:
+
+- ``rollouts.{png,json}``: the map, LiDAR rays, a random and a shortest-path agent;
+- per LiDAR range (``long_range/``, ``short_range/``): goal-model training (TensorBoard, checkpoints),
+  ``diagnostics.json``, ``traversal.png``, ``rewards/reward_<name>.png`` heatmaps, ``reward_encoding.md``;
+- ``reward_encoding.json`` (long range, ours vs observational), ``reward_encoding.md`` (both ranges, all spaces)
+  and ``diagnostics.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
 
 from rich.console import Console
 
+from eval.goal_demo import GoalDemoConfig, run_goal_demo
 from eval.gridworld_demo import env_figures
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Run the demo pipeline and write its figures.")
     parser.add_argument("--out", type=Path, default=Path("runs/demo"))
+    parser.add_argument("--quick", action="store_true", help="tiny sizes, to check the pipeline end to end")
     args = parser.parse_args(argv)
     console = Console()
     start = time.perf_counter()
@@ -27,7 +35,22 @@ def main(argv=None) -> None:
     with console.status("GridWorld: random and shortest-path agents"):
         stats = env_figures(grid)
     console.print(f"[bold]GridWorld agents[/]: {json.dumps(stats['agents'])}")
-    console.print(f"wrote {grid}/rollouts.png in {time.perf_counter() - start:.1f} s")
+
+    goal_config = GoalDemoConfig()
+    if args.quick:
+        goal_config = dataclasses.replace(goal_config, lattice_updates=100, paper_updates=100, num_trajectories=200,
+                                          reward_train=2000, reward_test=2000)  # fmt: skip
+    results = run_goal_demo(grid, goal_config, log=console.print)
+    for range_name, result in results.items():
+        means = {}
+        for row in result["summary"].values():
+            means.setdefault(row["category"], []).append((row["ours"], row["observational"]))
+        for cat, pairs in means.items():
+            ours = sum(p[0] for p in pairs) / len(pairs)
+            obs = sum(p[1] for p in pairs) / len(pairs)
+            console.print(f"[bold]{range_name}[/] {cat:<13} mean AUC: ours {ours:.3f}  observational {obs:.3f}")
+    console.print((grid / "reward_encoding.md").read_text())
+    console.print(f"demo finished in {time.perf_counter() - start:.0f} s; outputs under {args.out}/")
 
 
 if __name__ == "__main__":

@@ -41,8 +41,9 @@ class GoalModelConfig:
     """Initial weight of KL(q || uniform); decays linearly to 0 over the warm-up."""
     # --- lattice
     lattice_dim: int = 256
-    embed_l2: float = 1e-4
-    """Weight of a penalty on the squared per-observation embeddings (keeps E from saturating)."""
+    embed_l2: float = 0.0
+    """Weight of a penalty on the squared per-observation embeddings. 1e-4 kept norms small but cost AUC
+    (spatial mean 0.960 against 0.984 without it, GridWorld, 2,000 updates)."""
     # --- training
     pairs: PairConfig = PairConfig()
     batch_size: int = 256

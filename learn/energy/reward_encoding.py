@@ -83,15 +83,16 @@ def _log_parts(space, params, x, g, scale, bias):
     return jax.nn.log_sigmoid(logit), jax.nn.log_sigmoid(-logit)
 
 
-def _head(space, raw, key):
-    """Generator output -> a goal in the space (training: a straight-through sample for the paper's)."""
+def _head(space, raw, key, scale=1.0):
+    """Generator output -> a goal in the space (training: a straight-through sample for the paper's). ``scale``
+    is the lattice goals' typical magnitude, so that the generator starts and moves at the scale of the data."""
     if isinstance(space, PaperGoalSpace):
         cfg = space.config
         logits = raw.reshape(-1, cfg.num_categoricals, cfg.num_classes)
         code = straight_through(key, logits) if key is not None else mode(logits)
         return code.reshape(raw.shape[0], -1)
     if isinstance(space, LatticeGoalSpace):
-        return nn.softplus(raw)
+        return nn.softplus(raw) * scale
     return raw
 
 
@@ -117,11 +118,12 @@ def encode_reward(space, params, goals: jax.Array, rewards: jax.Array, key: jax.
     p_pos = rewards / positives
     p_neg = (1 - rewards) / jnp.maximum((1 - rewards).sum(), 1.0)
     half = config.batch_size // 2
+    magnitude = jax.lax.stop_gradient(jnp.mean(goals)) / jnp.log(2.0)  # softplus(0) * magnitude = mean goal value
 
     def loss_fn(gen_params, key):
         k_sample, k_pos, k_neg = jax.random.split(key, 3)
         raw, scale, bias = gen.apply(gen_params, z)
-        g = _head(space, raw, k_sample)  # f32[1, G]
+        g = _head(space, raw, k_sample, magnitude)  # f32[1, G]
         idx_pos = jax.random.choice(k_pos, goals.shape[0], (half,), p=p_pos)
         if config.negative_feedback:
             idx_neg = jax.random.choice(k_neg, goals.shape[0], (config.batch_size - half,), p=p_neg)
@@ -142,7 +144,7 @@ def encode_reward(space, params, goals: jax.Array, rewards: jax.Array, key: jax.
         step, (gen_params, opt.init(gen_params)), jax.random.split(k_train, config.steps)
     )
     raw, _, _ = gen.apply(gen_params, z)
-    return _head(space, raw, None)[0], {"loss": losses[-1]}
+    return _head(space, raw, None, magnitude)[0], {"loss": losses[-1]}
 
 
 def score(space, params, goals: jax.Array, target: jax.Array) -> jax.Array:

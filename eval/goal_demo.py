@@ -1,0 +1,76 @@
+"""The goal-model part of the demo: train goal spaces on GridWorld's diverse data, then diagnostics, the
+traversal figure, heatmaps and the reward-encoding AUC table, for a long- and a short-range LiDAR."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+
+from eval.goal_eval import auc_markdown, reward_encoding, traversal_figure, write_json
+from learn.energy import GoalModelConfig, RewardEncodingConfig, make_goal_space
+from learn.energy.train import TrainConfig, make_env, train
+
+DEFAULT_GOAL_SPACE = "lattice"
+"""The goal space the demo (and CRL) uses by default: the lattice learns the subset relation and encodes every
+reward far better than the paper's space at any budget we tried (see the note on issue 3)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalDemoConfig:
+    """Sizes of the demo's goal-model runs (small enough for a laptop CPU)."""
+
+    lattice_updates: int = 2000
+    paper_updates: int = 1000
+    ranges: tuple[tuple[str, float], ...] = (("long_range", 20.0), ("short_range", 3.0))
+    num_trajectories: int = 2000
+    reward_train: int = 20000
+    reward_test: int = 10000
+    seed: int = 0
+
+
+def run_goal_demo(out: Path, config: GoalDemoConfig = GoalDemoConfig(), log=print) -> dict:
+    """Train, evaluate and write everything under ``out`` (the demo's ``gridworld/`` folder)."""
+    results = {}
+    for range_name, max_range in config.ranges:
+        folder = out / range_name
+        spaces = {}
+        diagnostics = {}
+        for kind, updates in (("lattice", config.lattice_updates), ("paper", config.paper_updates)):
+            if updates == 0:
+                continue
+            log(f"[{range_name}] training the {kind} goal space for {updates} updates")
+            tcfg = TrainConfig(max_range=max_range, goal=GoalModelConfig(kind=kind), updates=updates,
+                               eval_every=updates, chunk=min(100, updates), num_trajectories=config.num_trajectories,
+                               seed=config.seed, out=folder / f"goal_model_{kind}")  # fmt: skip
+            space, params, history = train(tcfg, log=log)
+            diagnostics[kind] = {"updates": updates, "wall_s": history[-1]["wall_s"], **history[-1]["diagnostics"]}
+            if kind == "lattice":
+                spaces["lattice_join"] = (space, params, RewardEncodingConfig(method="join"))
+                spaces["lattice_optimise"] = (space, params, None)
+                traversal = traversal_figure(make_env(tcfg), space, params, jax.random.key(config.seed),
+                                             folder / "traversal.png")  # fmt: skip
+            else:
+                spaces["paper"] = (space, params, None)
+        env = make_env(TrainConfig(max_range=max_range))
+        spaces["observational"] = (make_goal_space(GoalModelConfig(kind="observational"), env.spec.obs_shape), {}, None)
+        log(f"[{range_name}] encoding {len(env.rewards)} rewards into goals of {len(spaces)} goal spaces")
+        table = reward_encoding(env, spaces, jax.random.key(config.seed + 1), config.reward_train, config.reward_test,
+                                out=folder / "rewards")  # fmt: skip
+        columns = list(spaces)
+        ours = "lattice_join" if DEFAULT_GOAL_SPACE == "lattice" else "paper"
+        summary = {r: {"category": row["category"], "ours": row[ours], "observational": row["observational"]}
+                   for r, row in table.items()}  # fmt: skip
+        write_json(folder / "reward_encoding_all.json", table)
+        write_json(folder / "diagnostics.json", diagnostics)
+        write_json(folder / "traversal.json", traversal)
+        (folder / "reward_encoding.md").write_text(auc_markdown(table, columns, f"GridWorld, {range_name} LiDAR"))
+        results[range_name] = {"summary": summary, "table": table, "diagnostics": diagnostics}
+    long = next(iter(results))
+    write_json(out / "reward_encoding.json", results[long]["summary"])
+    write_json(out / "diagnostics.json", {r: v["diagnostics"] for r, v in results.items()})
+    (out / "reward_encoding.md").write_text("".join(
+        (out / name / "reward_encoding.md").read_text() + "\n" for name, _ in config.ranges
+    ))  # fmt: skip
+    return results
