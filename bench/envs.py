@@ -8,6 +8,7 @@ same run. Each env registers a function in ``BENCHES`` that returns that dict.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import time
 from collections.abc import Callable
@@ -47,7 +48,7 @@ def bench_gridworld(batches=(1, 64, 1024, 4096), num_rays: int = 32) -> dict:
 
     rows = []
     for batch in batches:
-        num_steps = max(8, min(512, 65536 // batch))
+        num_steps = max(64, min(512, 65536 // batch))  # > one 50-step episode: auto-resets are timed
         for impl in ("warp", "reference"):
             env = envs.make("gridworld", num_envs=batch, num_rays=num_rays, lidar_impl=impl)
             rate = steps_per_second(env, num_steps)
@@ -63,7 +64,13 @@ def ratio(rows: list[dict], num: str, den: str) -> float:
     return by[(num, batch)] / by[(den, batch)]
 
 
-BENCHES: dict[str, Callable[[], dict]] = {"gridworld": bench_gridworld}
+BENCHES: dict[str, str] = {"gridworld": "bench.envs:bench_gridworld", "maze": "bench.maze:bench_maze"}
+"""Env name -> ``module:function`` returning the result dict (imported on use: env modules import this one)."""
+
+
+def load_bench(name: str) -> Callable[[], dict]:
+    module, function = BENCHES[name].split(":")
+    return getattr(importlib.import_module(module), function)
 
 
 def main(argv=None) -> dict:
@@ -71,7 +78,7 @@ def main(argv=None) -> dict:
     parser.add_argument("env", choices=sorted(BENCHES))
     parser.add_argument("--out", type=Path, default=None, help="write the JSON here")
     args = parser.parse_args(argv)
-    result = BENCHES[args.env]()
+    result = load_bench(args.env)()
     print(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=1))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

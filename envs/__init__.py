@@ -10,6 +10,7 @@ from envs.core import BoxActions, DiscreteActions, EnvSpec, NovelReward
 # name -> (module, env class, config class); modules are imported on first use.
 REGISTRY: dict[str, tuple[str, str, str]] = {
     "gridworld": ("envs.gridworld_warp", "GridWorld", "GridWorldConfig"),
+    "maze": ("envs.maze_raster", "Maze", "MazeConfig"),
 }
 
 

@@ -8,6 +8,7 @@ leaves all have a leading batch axis ``B``. See ``DESIGN.md`` ("Environment cont
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from collections.abc import Callable, Mapping, Sequence
 from typing import Literal, Protocol
 
@@ -90,7 +91,7 @@ def check_choice(what: str, value, choices: Sequence) -> None:
 
 def check_positive(what: str, value) -> None:
     """Raise a ``ValueError`` unless ``value`` is a positive number."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or value <= 0:
+    if not isinstance(value, numbers.Real) or isinstance(value, bool) or not value > 0:
         raise ValueError(f"{what} must be a positive number, got {value!r}")
 
 
