@@ -22,7 +22,10 @@ class GoalDemoConfig:
     """Sizes of the demo's goal-model runs (small enough for a laptop CPU)."""
 
     lattice_updates: int = 2000
-    paper_updates: int = 1000
+    paper_updates: int = 500
+    """The paper's space is trained on the first range only (its GRU is the slow part of the demo)."""
+    paper_warmup_fraction: float = 0.05
+    """Warm-up as a fraction of the run, as in the paper (50k of 1M env steps)."""
     ranges: tuple[tuple[str, float], ...] = (("long_range", 20.0), ("short_range", 3.0))
     num_trajectories: int = 2000
     reward_train: int = 20000
@@ -37,11 +40,14 @@ def run_goal_demo(out: Path, config: GoalDemoConfig = GoalDemoConfig(), log=prin
         folder = out / range_name
         spaces = {}
         diagnostics = {}
-        for kind, updates in (("lattice", config.lattice_updates), ("paper", config.paper_updates)):
+        first = range_name == config.ranges[0][0]
+        for kind, updates in (("lattice", config.lattice_updates), ("paper", config.paper_updates * first)):
             if updates == 0:
                 continue
             log(f"[{range_name}] training the {kind} goal space for {updates} updates")
-            tcfg = TrainConfig(max_range=max_range, goal=GoalModelConfig(kind=kind), updates=updates,
+            warmup = int(config.paper_warmup_fraction * updates * GoalModelConfig().env_steps_per_update)
+            goal = GoalModelConfig(kind=kind, warmup_env_steps=warmup)
+            tcfg = TrainConfig(max_range=max_range, goal=goal, updates=updates,
                                eval_every=updates, chunk=min(100, updates), num_trajectories=config.num_trajectories,
                                seed=config.seed, out=folder / f"goal_model_{kind}")  # fmt: skip
             space, params, history = train(tcfg, log=log)

@@ -35,12 +35,13 @@ class RewardEncodingConfig:
     method: Literal["optimise", "join"] = "optimise"
     """``optimise``: the paper's generator; ``join``: the closed-form join of the rewarding goals (lattice)."""
     negative_feedback: bool = True
-    steps: int = 1250
-    """Generator updates (paper: 20,000 observations, an update every 16)."""
+    steps: int = 5000
+    """Generator updates. The paper makes 1,250 (20,000 observations, an update every 16); at that budget the
+    observational baseline stayed well below the best cosine classifier (room AUC 0.58 against 0.72), at 5,000
+    steps of 1e-3 it reaches it, so every space gets this budget."""
     batch_size: int = 256
-    learning_rate: float = 1e-2
-    """Adam's step size. The zero input means only biases carry the goal, so steps must be large enough to
-    reach the scale of the goal space within ``steps``."""
+    learning_rate: float = 1e-3
+    """Adam's step size (1e-2 left the observational goal noisy: room AUC 0.58 against 0.70)."""
     latent: int = 64
     hidden: int = 256
 
