@@ -1,0 +1,92 @@
+"""The paper's agent performance criteria (Figure 4) over reward traces, their confidence intervals, and the
+star plot (A.4: criteria min-max normalised over all rewards of an env).
+
+A trace is ``rewards: f32[E, T]`` in {0, 1}: ``E`` evaluation episodes of ``T`` steps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+CRITERIA = ("attainment", "total_reward", "final_reward", "final_streak", "max_streak", "avg_streak", "speed")
+"""Attainment: a rewarding state reached; total reward: time fraction at reward; final reward: reward in the
+final state; final / max / average streak: consecutive rewards at the end / longest / mean run; speed: how soon
+the first reward comes, ``1 - first / T`` (0 when never)."""
+
+HIGHER_IS_BETTER = dict.fromkeys(CRITERIA, True)
+
+
+def _runs(row: np.ndarray) -> list[int]:
+    """Lengths of the runs of consecutive rewards in one episode."""
+    runs, current = [], 0
+    for r in row:
+        if r > 0.5:
+            current += 1
+        elif current:
+            runs.append(current)
+            current = 0
+    if current:
+        runs.append(current)
+    return runs
+
+
+def episode_criteria(rewards: np.ndarray) -> dict[str, np.ndarray]:
+    """Each criterion per episode, ``f32[E]``; streaks are fractions of the episode length."""
+    rewards = np.asarray(rewards, np.float32) > 0.5
+    num, length = rewards.shape
+    out = {name: np.zeros(num, np.float32) for name in CRITERIA}
+    for e, row in enumerate(rewards):
+        runs = _runs(row)
+        hit = bool(row.any())
+        out["attainment"][e] = hit
+        out["total_reward"][e] = row.mean()
+        out["final_reward"][e] = row[-1]
+        out["final_streak"][e] = (length - np.flatnonzero(~row)[-1] - 1 if (~row).any() else length) / length
+        out["max_streak"][e] = max(runs, default=0) / length
+        out["avg_streak"][e] = (np.mean(runs) if runs else 0.0) / length
+        out["speed"][e] = 1.0 - np.argmax(row) / length if hit else 0.0
+    return out
+
+
+def mean_interval(values: np.ndarray, z: float = 1.96) -> list[float]:
+    """``[mean, low, high]``: the mean and its normal-approximation 95% interval."""
+    values = np.asarray(values, np.float64)
+    mean = float(values.mean())
+    half = float(z * values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
+    return [mean, mean - half, mean + half]
+
+
+def summarise(per_seed: list[dict[str, np.ndarray]]) -> dict[str, list[float]]:
+    """Criteria over seeds: each seed's mean over episodes, then ``[mean, low, high]`` over seeds."""
+    return {name: mean_interval([float(np.mean(s[name])) for s in per_seed]) for name in CRITERIA}
+
+
+def normalise(table: dict[str, dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Min-max normalise each criterion over all entries of ``table`` (``entry -> criterion -> value``): 0 the
+    worst observed, 1 the best."""
+    out = {k: {} for k in table}
+    for name in CRITERIA:
+        values = np.array([row[name] for row in table.values()])
+        low, high = values.min(), values.max()
+        for k, row in table.items():
+            out[k][name] = float((row[name] - low) / (high - low)) if high > low else 1.0
+    return out
+
+
+def star_plot(groups: dict[str, dict[str, float]], path, title: str = "") -> None:
+    """A radar chart of normalised criteria, one polygon per group (e.g. ``ours / spatial``)."""
+    from eval.plots import plt, save
+
+    angles = np.linspace(0, 2 * np.pi, len(CRITERIA), endpoint=False)
+    fig = plt.figure(figsize=(5.5, 5.5))
+    ax = fig.add_subplot(111, projection="polar")
+    for name, row in groups.items():
+        values = np.array([row[c] for c in CRITERIA])
+        ax.plot(np.append(angles, angles[0]), np.append(values, values[0]), label=name)
+        ax.fill(np.append(angles, angles[0]), np.append(values, values[0]), alpha=0.1)
+    ax.set_xticks(angles)
+    ax.set_xticklabels([c.replace("_", " ") for c in CRITERIA], fontsize=8)
+    ax.set_ylim(0, 1)
+    ax.set_title(title)
+    ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.15), fontsize=8)
+    save(fig, path)

@@ -1,0 +1,34 @@
+"""The paper's performance criteria on hand-made reward traces."""
+
+import numpy as np
+import pytest
+
+from eval.criteria import CRITERIA, episode_criteria, mean_interval, normalise
+
+
+def test_criteria_on_hand_made_traces():
+    traces = np.array([
+        [0, 0, 1, 1, 0, 1, 1, 1],  # reached at step 2, runs 2 and 3, ends at reward
+        [0, 0, 0, 0, 0, 0, 0, 0],  # never
+        [1, 1, 1, 1, 1, 1, 1, 1],  # always
+        [1, 0, 0, 0, 0, 0, 0, 0],  # once, at the start
+    ])  # fmt: skip
+    c = episode_criteria(traces)
+    np.testing.assert_allclose(c["attainment"], [1, 0, 1, 1])
+    np.testing.assert_allclose(c["total_reward"], [5 / 8, 0, 1, 1 / 8])
+    np.testing.assert_allclose(c["final_reward"], [1, 0, 1, 0])
+    np.testing.assert_allclose(c["final_streak"], [3 / 8, 0, 1, 0])
+    np.testing.assert_allclose(c["max_streak"], [3 / 8, 0, 1, 1 / 8])
+    np.testing.assert_allclose(c["avg_streak"], [2.5 / 8, 0, 1, 1 / 8])
+    np.testing.assert_allclose(c["speed"], [1 - 2 / 8, 0, 1, 1])
+
+
+def test_interval_and_normalisation():
+    mean, low, high = mean_interval([1.0, 2.0, 3.0])
+    assert mean == 2.0 and low < 2.0 < high
+    assert mean_interval([4.0]) == [4.0, 4.0, 4.0]
+    table = {"a": dict.fromkeys(CRITERIA, 0.2), "b": dict.fromkeys(CRITERIA, 0.6)}
+    norm = normalise(table)
+    assert norm["a"]["speed"] == 0.0 and norm["b"]["speed"] == 1.0
+    with pytest.raises(KeyError):
+        normalise({"a": {"speed": 1.0}})
