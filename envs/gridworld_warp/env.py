@@ -46,6 +46,8 @@ class GridWorldConfig:
     """In cells. 20 is long range (an observation nearly identifies the cell); about 3 is short range."""
     episode_length: int = 50
     lidar_impl: Literal["warp", "reference"] = "warp"
+    terminate_at_goal: bool = True
+    """False: episodes only end by truncation (fixed-length episodes, as for novel rewards); reward stays 0."""
 
     def __post_init__(self):
         if "\n" not in self.layout:
@@ -191,6 +193,8 @@ class GridWorld:
             raise ValueError(f"action must be int32[{n}], got shape {action.shape}")
         pos = self.move(state.pos, action)  # f32[B, 2]
         terminated = self.cell_index(pos) == self.cell_index(state.goal_pos)
+        if not self.config.terminate_at_goal:
+            terminated = jnp.zeros_like(terminated)
         t = state.t + 1
         truncated = (t >= self.config.episode_length) & ~terminated
         done = terminated | truncated
