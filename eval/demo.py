@@ -6,7 +6,10 @@ Writes PNGs and JSON under ``--out`` (default ``runs/demo``), in ``gridworld/``:
 - per LiDAR range (``long_range/``, ``short_range/``): goal-model training (TensorBoard, checkpoints),
   ``diagnostics.json``, ``traversal.png``, ``rewards/reward_<name>.png`` heatmaps, ``reward_encoding.md``;
 - ``reward_encoding.json`` (long range, ours vs observational), ``reward_encoding.md`` (both ranges, all spaces)
-  and ``diagnostics.json``.
+  and ``diagnostics.json``;
+- CRL pretraining of an observational-goal agent and one on the lattice's latent goals (``crl_*/``,
+  ``pretrain.json``, ``pretrain_observational.json``), then adaptation to every novel reward:
+  ``novel_rewards.{json,md}`` and the star plot ``novel_rewards_star.png``.
 """
 
 from __future__ import annotations
@@ -19,8 +22,10 @@ from pathlib import Path
 
 from rich.console import Console
 
+from eval.crl_demo import CRLDemoConfig, run_crl_demo
 from eval.goal_demo import GoalDemoConfig, run_goal_demo
 from eval.gridworld_demo import env_figures
+from eval.novel_rewards import NovelRewardConfig
 
 
 def main(argv=None) -> None:
@@ -50,6 +55,14 @@ def main(argv=None) -> None:
             obs = sum(p[1] for p in pairs) / len(pairs)
             console.print(f"[bold]{range_name}[/] {cat:<13} mean AUC: ours {ours:.3f}  observational {obs:.3f}")
     console.print((grid / "reward_encoding.md").read_text())
+
+    crl_config = CRLDemoConfig()
+    if args.quick:
+        novel = NovelRewardConfig(budget=2000, refine_steps=50, eval_episodes=20)
+        crl_config = CRLDemoConfig(max_wall_s=20, novel=novel)
+    crl = run_crl_demo(grid, results[next(iter(results))]["lattice"], crl_config, log=console.print)
+    console.print(f"[bold]CRL pretraining[/] (final success): {json.dumps(crl['pretrain'])}")
+    console.print((grid / "novel_rewards.md").read_text())
     console.print(f"demo finished in {time.perf_counter() - start:.0f} s; outputs under {args.out}/")
 
 

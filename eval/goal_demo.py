@@ -21,8 +21,8 @@ reward far better than the paper's space at any budget we tried (see the note on
 class GoalDemoConfig:
     """Sizes of the demo's goal-model runs (small enough for a laptop CPU)."""
 
-    lattice_updates: int = 2000
-    paper_updates: int = 500
+    lattice_updates: int = 1000
+    paper_updates: int = 300
     """The paper's space is trained on the first range only (its GRU is the slow part of the demo)."""
     paper_warmup_fraction: float = 0.05
     """Warm-up as a fraction of the run, as in the paper (50k of 1M env steps)."""
@@ -72,7 +72,8 @@ def run_goal_demo(out: Path, config: GoalDemoConfig = GoalDemoConfig(), log=prin
         write_json(folder / "diagnostics.json", diagnostics)
         write_json(folder / "traversal.json", traversal)
         (folder / "reward_encoding.md").write_text(auc_markdown(table, columns, f"GridWorld, {range_name} LiDAR"))
-        results[range_name] = {"summary": summary, "table": table, "diagnostics": diagnostics}
+        lattice = spaces.get("lattice_join", (None, None))[:2]
+        results[range_name] = {"summary": summary, "table": table, "diagnostics": diagnostics, "lattice": lattice}
     long = next(iter(results))
     write_json(out / "reward_encoding.json", results[long]["summary"])
     write_json(out / "diagnostics.json", {r: v["diagnostics"] for r, v in results.items()})

@@ -64,12 +64,18 @@ class LossConfig:
 
     discount: float = 0.99
     """Relabeled goals are ``k >= 1`` steps ahead with probability ``~ discount^(k-1)`` (truncated to the episode)."""
+    contrastive: Literal["fwd", "bwd", "sym"] = "fwd"
+    """InfoNCE direction: softmax over goals per (s, a) (``fwd``), over (s, a) per goal (``bwd``; its free
+    per-goal constant cancels in the actor's argmax over actions), or the mean of both (``sym``)."""
     logsumexp_penalty: float = 0.1
     """Weight of ``mean(logsumexp(logits, axis=1)^2)`` in the InfoNCE critic loss."""
     free_bits: float = 1.0
     """Discrete actions: the KL(pi || uniform) is only penalised above this many nats."""
     kl_coef: float = 1.0
     """Discrete actions: weight of ``max(KL, free_bits)`` in the actor loss."""
+    actor_random_goals: float = 0.5
+    """Fraction of the actor's batch conditioned on another row's goal instead of its own future one (as in
+    Eysenbach et al.'s ``random_goals``): it trains the actor on the far (s, g) pairs that evaluation asks for."""
     target_entropy: float = 0.0
     """Continuous actions: SAC adaptive entropy target."""
     init_log_alpha: float = 0.0
@@ -78,6 +84,9 @@ class LossConfig:
     def __post_init__(self):
         if not 0.0 < self.discount < 1.0:
             raise ValueError(f"discount must be in (0, 1), got {self.discount!r}")
+        _choice("contrastive", self.contrastive, ("fwd", "bwd", "sym"))
+        if not 0.0 <= self.actor_random_goals <= 1.0:
+            raise ValueError(f"actor_random_goals must be in [0, 1], got {self.actor_random_goals!r}")
         if self.logsumexp_penalty < 0 or self.kl_coef < 0 or self.free_bits < 0:
             raise ValueError("logsumexp_penalty, kl_coef and free_bits must be >= 0")
 
@@ -86,8 +95,8 @@ class LossConfig:
 class OptimConfig:
     """Adam learning rates (one optimiser per parameter group) and gradient clipping."""
 
-    critic_lr: float = 3e-4
-    actor_lr: float = 3e-4
+    critic_lr: float = 3e-3
+    actor_lr: float = 3e-3
     alpha_lr: float = 3e-4
     goal_lr: float = 3e-4
     max_grad_norm: float = 10.0
@@ -104,7 +113,7 @@ class CRLConfig:
     env: Literal["gridworld"] = "gridworld"
     gridworld: GridWorldConfig = GridWorldConfig()
     """Config of the GridWorld env (used when ``env == "gridworld"``)."""
-    num_envs: int = 32
+    num_envs: int = 16
     """Batched envs collecting experience."""
     steps_per_update: int = 16
     """Env steps (over all ``num_envs``) collected before each SGD step (paper A.4: 16)."""
@@ -123,8 +132,13 @@ class CRLConfig:
     """Trajectories per goal-space SGD step (paper A.3: 256)."""
     goal_traj_len: int = 32
     """Length of those trajectories (padded by repeating the episode's last observation, never crossing it)."""
-    eval_deterministic: bool = True
-    """Evaluate the mode of the policy (else: sample it)."""
+    explore_epsilon: float = 0.1
+    """Collection only: probability of a uniformly random action instead of the policy's (per env and step)."""
+    eval_episode_length: int = 0
+    """Episode length of evaluation (the original goal-reaching task); 0: the env config's. Training may
+    collect with longer episodes (``gridworld.episode_length``) for longer-range hindsight goals."""
+    eval_deterministic: bool = False
+    """Evaluate the mode of the policy (else, the default: sample it; sampling escapes loops)."""
     network: NetworkConfig = NetworkConfig()
     loss: LossConfig = LossConfig()
     optim: OptimConfig = OptimConfig()
@@ -147,6 +161,10 @@ class CRLConfig:
                 f"({2 * self.episode_length + self.steps_per_update}) so that an episode never meets itself "
                 "across the ring"
             )
+        if not isinstance(self.eval_episode_length, int) or self.eval_episode_length < 0:
+            raise ValueError(f"eval_episode_length must be an int >= 0, got {self.eval_episode_length!r}")
+        if not 0.0 <= self.explore_epsilon <= 1.0:
+            raise ValueError(f"explore_epsilon must be in [0, 1], got {self.explore_epsilon!r}")
         if not 0.0 <= self.seq_fraction <= 1.0:
             raise ValueError(f"seq_fraction must be in [0, 1], got {self.seq_fraction!r}")
 
@@ -161,6 +179,14 @@ class CRLConfig:
         return self.gridworld.episode_length
 
     @property
+    def eval_env_kwargs(self) -> dict:
+        """``envs.make`` keyword arguments of the evaluation env."""
+        kwargs = self.env_kwargs
+        if self.eval_episode_length:
+            kwargs["episode_length"] = self.eval_episode_length
+        return kwargs
+
+    @property
     def env_steps_per_update(self) -> int:
         """Env transitions collected per SGD step (``steps_per_update * num_envs``)."""
         return self.steps_per_update * self.num_envs
@@ -170,7 +196,7 @@ PRESETS: dict[str, dict[str, CRLConfig]] = {
     "gridworld": {
         "default": CRLConfig(),
         "tiny": CRLConfig(
-            gridworld=GridWorldConfig(layout="one_room", episode_length=20),
+            gridworld=GridWorldConfig(layout="one_room", episode_length=10),
             num_envs=16,
             updates_per_chunk=50,
             batch_size=64,
@@ -178,8 +204,14 @@ PRESETS: dict[str, dict[str, CRLConfig]] = {
             network=NetworkConfig(critic_hidden=(64, 64), actor_hidden=(64, 64)),
             goal_batch_size=16,
             goal_traj_len=8,
+            explore_epsilon=0.0,
+            eval_deterministic=True,
+            optim=OptimConfig(critic_lr=3e-4, actor_lr=3e-4),
         ),
-        "paper": CRLConfig(num_envs=256, batch_size=2048, buffer_capacity=4096, updates_per_chunk=100),
+        "paper": CRLConfig(
+            num_envs=256, batch_size=2048, buffer_capacity=4096, explore_epsilon=0.0,
+            optim=OptimConfig(critic_lr=3e-4, actor_lr=3e-4),
+        ),
     }
 }
 """``PRESETS[env][name]``: ``default`` (fits this 2-core CPU), ``tiny`` (tests), ``paper`` (a GPU preset)."""

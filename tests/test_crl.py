@@ -1,0 +1,247 @@
+"""Contrastive RL: a tiny run that must learn, relabeling within episodes, free bits, temperature, goal spaces."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from envs.core import BoxActions, DiscreteActions
+from learn.crl import PRESETS, CRLConfig, LossConfig, NetworkConfig, make_evaluate, make_train, random_success
+from learn.crl import buffer as rb
+from learn.crl.losses import actor_loss, alpha_loss, init_params, kl_to_uniform, make_nets
+
+TINY = PRESETS["gridworld"]["tiny"]
+
+
+# ------------------------------------------------------------------------------------------ a stand-in goal space
+@dataclasses.dataclass(frozen=True)
+class MeanLinearGoals:
+    """A minimal ``GoalSpace``: a linear map of the mean observation of the valid steps."""
+
+    goal_dim: int = 8
+    obs_shape: tuple[int, ...] = (32,)
+
+    def init(self, key):
+        return {"w": 0.3 * jax.random.normal(key, (self.obs_shape[0], self.goal_dim)), "b": jnp.zeros(self.goal_dim)}
+
+    def encode(self, params, obs, mask):
+        m = mask[..., None].astype(jnp.float32)  # f32[N, T, 1]
+        mean = jnp.sum(obs * m, axis=1) / jnp.maximum(jnp.sum(m, axis=1), 1.0)  # f32[N, R]
+        return mean @ params["w"] + params["b"]
+
+    def energy(self, params, x, y):
+        return jax.nn.sigmoid(-jnp.sum((x - y) ** 2, axis=-1))
+
+    def loss(self, params, traj_obs, key, step, traj_ids=None):
+        half = traj_obs.shape[1] // 2
+        ones = jnp.ones(traj_obs.shape[:1] + (half,), bool)
+        a = self.encode(params, traj_obs[:, :half], ones)
+        b = self.encode(params, traj_obs[:, half : 2 * half], ones)
+        pos = jnp.mean(jnp.sum((a - b) ** 2, -1))
+        neg = jnp.mean(jax.nn.relu(1.0 - jnp.sum((a - jnp.roll(b, 1, axis=0)) ** 2, -1)))
+        return pos + neg, {"pos": pos, "neg": neg}
+
+
+# ------------------------------------------------------------------------------------------------ the tiny run
+@pytest.fixture(scope="module")
+def tiny_run():
+    """Train the tiny config (one 5x5 room, episodes of 10) for a few hundred thousand env steps, seeded."""
+    init, update = make_train(TINY)
+    state = init(jax.random.key(0))
+    history = []
+    for _ in range(36):
+        state, metrics = update(state)
+        history.append({k: float(v) for k, v in metrics.items()})
+    success = float(make_evaluate(TINY, num_episodes=512)(state.params, state.goal_params, jax.random.key(7)))
+    return state, history, success
+
+
+def test_tiny_run_learns(tiny_run):
+    state, history, success = tiny_run
+    floor = random_success(TINY)
+    assert 0.1 < floor < 0.35
+    assert success >= max(0.8, floor + 0.45), (success, floor)
+    assert history[-1]["critic_loss"] < history[0]["critic_loss"]
+    assert all(np.isfinite(v) for h in history for v in h.values())
+    assert int(state.env_steps) == 36 * TINY.updates_per_chunk * TINY.env_steps_per_update
+
+
+def test_relabeled_goals_of_a_real_run_are_own_future(tiny_run):
+    state, _, _ = tiny_run
+    buf = state.buffer
+    batch = rb.sample_batch(buf, jax.random.key(3), 512, TINY.episode_length, 0.9)
+    goal_rows = (batch.row + batch.offset) % buf.capacity
+    assert np.array_equal(buf.episode[goal_rows, batch.env], buf.episode[batch.row, batch.env])
+    assert np.array_equal(batch.goal_obs[:, 0], buf.next_obs[goal_rows, batch.env])
+    assert int(batch.offset.min()) >= 0 and int(batch.offset.max()) < TINY.episode_length
+    assert int(batch.offset.max()) > 0
+
+
+# ---------------------------------------------------------------------------------- relabeling on a crafted ring
+def crafted_buffer(capacity=64, num_envs=3, steps=160, seed=0):
+    """A ring written in chunks of 4 with random episode lengths; ``obs = (time, env, episode)``."""
+    rng = np.random.default_rng(seed)
+    buf = rb.init_buffer(capacity, num_envs, (3,), jnp.float32, (), jnp.int32)
+    episode = np.zeros(num_envs, np.int32)
+    left = rng.integers(1, 12, num_envs)
+    for t0 in range(0, steps, 4):
+        obs, nxt, ids = np.zeros((4, num_envs, 3), np.float32), np.zeros((4, num_envs, 3), np.float32), []
+        for i in range(4):
+            t = t0 + i
+            obs[i] = np.stack([np.full(num_envs, t), np.arange(num_envs), episode], 1)
+            nxt[i] = np.stack([np.full(num_envs, t + 1), np.arange(num_envs), episode], 1)
+            ids.append(episode.copy())
+            left -= 1
+            done = left == 0
+            episode = episode + done
+            left = np.where(done, rng.integers(1, 12, num_envs), left)
+        buf = rb.insert(buf, jnp.asarray(obs), jnp.zeros((4, num_envs), jnp.int32), jnp.asarray(nxt),
+                        jnp.asarray(np.stack(ids)))
+    return buf
+
+
+@pytest.mark.parametrize("steps", [40, 160])  # before and after the ring wraps
+def test_goals_and_sequences_stay_in_episode_and_future(steps):
+    buf = crafted_buffer(steps=steps)
+    batch = rb.sample_batch(buf, jax.random.key(steps), 1024, 12, 0.9, max_seq_len=5, seq_fraction=0.5)
+    src = np.asarray(batch.obs)  # (time, env, episode) of s_t
+    goal, mask = np.asarray(batch.goal_obs), np.asarray(batch.goal_mask)
+    assert mask[:, 0].all()
+    assert (np.diff(mask.astype(int), axis=1) <= 0).all()  # valid steps are a prefix
+    assert (mask.sum(1) > 1).any() and (mask.sum(1) == 1).any()
+    for j in range(mask.shape[1]):
+        valid = mask[:, j]
+        assert (goal[valid, j, 2] == src[valid, 2]).all()  # same episode
+        assert (goal[valid, j, 1] == src[valid, 1]).all()  # same env
+        assert (goal[valid, j, 0] == src[valid, 0] + 1 + np.asarray(batch.offset)[valid] + j).all()  # future
+    # A sequence is cut exactly where its episode ends: the next stored step belongs to another episode.
+    cut = mask.sum(1) < np.asarray(batch.seq_len).max()
+    assert cut.any()
+
+
+def test_goal_model_windows_never_cross_episodes():
+    buf = crafted_buffer(steps=160)
+    traj = np.asarray(rb.sample_trajectories(buf, jax.random.key(1), 512, 10))
+    assert (traj[:, :, 2] == traj[:, :1, 2]).all()  # one episode per window
+    assert (traj[:, :, 1] == traj[:, :1, 1]).all()
+    steps = np.diff(traj[:, :, 0], axis=1)
+    assert np.isin(steps, [0, 1]).all()  # consecutive, then the last observation repeated
+    assert (np.diff((steps == 0).astype(int), axis=1) >= 0).all()  # repeats only at the end
+
+
+# -------------------------------------------------------------------------------------- actor and temperature
+def _constant_q_params(nets, key, obs, goal, loss):
+    """Parameters whose critic gives every action the same Q (phi ignores its inputs)."""
+    params = init_params(nets, key, obs, goal, loss)
+    zero_sa = jax.tree.map(jnp.zeros_like, params.sa)
+    return params.replace(sa=zero_sa)
+
+
+def test_free_bits_kl_moves_down_only_above_the_bound():
+    loss = LossConfig(free_bits=1.0, kl_coef=1.0)
+    nets = make_nets(NetworkConfig(critic_hidden=(32,), actor_hidden=(32,)), DiscreteActions(4))
+    obs, goal = jax.random.normal(jax.random.key(0), (64, 6)), jax.random.normal(jax.random.key(1), (64, 6))
+    params = _constant_q_params(nets, jax.random.key(2), obs, goal, loss)
+    # Near-uniform initial policy: KL below 1 nat, so the loss has no gradient at all (Q is flat too).
+    grads = jax.grad(lambda a: actor_loss(nets, a, params, obs, goal, None, loss)[0])(params.actor)
+    assert float(jnp.mean(kl_to_uniform(nets.actor.apply(params.actor, obs, goal)))) < 1.0
+    assert float(optax.tree.norm(grads)) < 1e-6
+    # A peaked policy (last layer scaled up): KL above 1 nat (at most log 4 = 1.39 nats for 4 actions); Adam on
+    # the actor loss brings it down to about the bound.
+    actor = jax.tree_util.tree_map_with_path(
+        lambda p, x: x * 30.0 if "Dense_1" in jax.tree_util.keystr(p) else x, params.actor)
+    kl = lambda a: float(jnp.mean(kl_to_uniform(nets.actor.apply(a, obs, goal))))
+    kl0 = kl(actor)
+    assert kl0 > 1.2
+    tx = optax.adam(3e-3)
+    opt = tx.init(actor)
+    step = jax.jit(lambda a, o: tx.update(
+        jax.grad(lambda a: actor_loss(nets, a, params, obs, goal, None, loss)[0])(a), o, a))
+    for _ in range(300):
+        updates, opt = step(actor, opt)
+        actor = optax.apply_updates(actor, updates)
+    assert kl(actor) < min(kl0 - 0.15, 1.1)
+    assert kl(actor) > 0.85  # it stops near the bound instead of going to uniform
+
+
+def test_entropy_temperature_follows_the_target():
+    loss = LossConfig(target_entropy=0.0)
+    nets = make_nets(NetworkConfig(critic_hidden=(32,), actor_hidden=(32,)), BoxActions(2))
+    obs, goal = jax.random.normal(jax.random.key(0), (128, 6)), jax.random.normal(jax.random.key(1), (128, 6))
+    params = init_params(nets, jax.random.key(2), obs, goal, loss)
+
+    def log_prob_with_log_std(log_std):
+        """Log-probs of samples of a policy with mean 0 and the given log-std everywhere."""
+
+        def set_last(path, x):
+            name = jax.tree_util.keystr(path)
+            if "Dense_1" not in name:
+                return x
+            return jnp.zeros_like(x).at[2:].set(log_std) if "bias" in name else jnp.zeros_like(x)
+
+        actor = jax.tree_util.tree_map_with_path(set_last, params.actor)
+        _, metrics = actor_loss(nets, actor, params, obs, goal, jax.random.key(3), loss)
+        return metrics["log_prob"]  # f32[B]
+
+    tx = optax.adam(1e-2)
+    for log_std, direction in ((-4.0, +1), (-0.2, -1)):  # entropy below / above the target 0
+        log_prob = log_prob_with_log_std(log_std)
+        assert float(-jnp.mean(log_prob)) * direction < 0
+        log_alpha = jnp.zeros(())
+        opt = tx.init(log_alpha)
+        for _ in range(20):
+            grad = jax.grad(alpha_loss)(log_alpha, log_prob, loss)
+            updates, opt = tx.update(grad, opt, log_alpha)
+            log_alpha = optax.apply_updates(log_alpha, updates)
+        assert float(log_alpha) * direction > 0.1
+
+
+# ------------------------------------------------------------------------------------------- goal spaces plug in
+@pytest.mark.parametrize("mode", ["latent_single", "latent_sequence"])
+def test_goal_space_trains_jointly(mode):
+    cfg = dataclasses.replace(TINY, goals=mode, updates_per_chunk=10, max_seq_len=4)
+    space = MeanLinearGoals()
+    init, update = make_train(cfg, space)
+    state = init(jax.random.key(0))
+    before = jax.tree.map(np.asarray, state.goal_params)
+    state, metrics = update(state)
+    state, metrics = update(state)
+    assert metrics["goal_loss"].shape == () and np.isfinite(float(metrics["goal_loss"]))
+    assert "goal/pos" in metrics
+    assert not np.allclose(before["w"], np.asarray(state.goal_params["w"]))
+    success = make_evaluate(cfg, space, num_episodes=32)(state.params, state.goal_params, jax.random.key(0))
+    assert 0.0 <= float(success) <= 1.0
+
+
+def test_config_checks():
+    with pytest.raises(ValueError, match="goals"):
+        CRLConfig(goals="abstract")
+    with pytest.raises(ValueError, match="multiple"):
+        CRLConfig(buffer_capacity=1000)
+    with pytest.raises(ValueError, match="needs a goal space"):
+        make_train(dataclasses.replace(TINY, goals="latent_single"))
+    with pytest.raises(ValueError, match="no goal space"):
+        make_train(TINY, MeanLinearGoals())
+
+
+# ------------------------------------------------------------------------------------------- CLI and checkpoints
+def test_cli_writes_curve_and_resumes(tmp_path):
+    from learn.crl.train import parse, train
+
+    flags = ["--env", "gridworld", "--preset", "tiny", "--out", str(tmp_path), "--updates-per-chunk", "5",
+             "--eval-every", "1", "--ckpt-every", "1", "--eval-episodes", "16"]
+    args = parse(flags + ["--total-env-steps", str(2 * 5 * TINY.env_steps_per_update)])
+    assert args.crl.updates_per_chunk == 5 and args.crl.gridworld.layout == "one_room"
+    curve, _ = train(args, verbose=False)
+    assert [p["env_steps"] for p in curve] == [5 * 256, 10 * 256]
+    args = parse(flags + ["--total-env-steps", str(3 * 5 * TINY.env_steps_per_update), "--resume"])
+    curve, _ = train(args, verbose=False)
+    saved = json.loads((tmp_path / "pretrain.json").read_text())
+    assert saved == curve and [p["env_steps"] for p in saved] == [1280, 2560, 3840]
+    assert all(set(p) == {"env_steps", "wall_s", "success"} for p in saved)
