@@ -199,7 +199,7 @@ def test_reward_encoding_separates_a_region(lattice):
     space, params, cell_obs = lattice
     reward = (jnp.arange(NUM_CELLS) < 6).astype(jnp.float32)  # an arc of the ring
     goals = single_goals(space, params, cell_obs)
-    for cfg in (RewardEncodingConfig(method="join"), RewardEncodingConfig(steps=300)):
+    for cfg in (RewardEncodingConfig(method="join"), RewardEncodingConfig()):
         target, _ = encode_reward(space, params, goals, reward, jax.random.key(0), cfg)
         auc = roc_auc(np.asarray(score(space, params, goals, target)), reward)
         assert auc >= 0.9, (cfg.method, auc)
