@@ -89,6 +89,12 @@ def check_choice(what: str, value, choices: Sequence) -> None:
         raise ValueError(f"unknown {what} {value!r}; valid choices: {', '.join(map(repr, choices))}")
 
 
+def check_positive_int(what: str, value) -> None:
+    """Raise a ``ValueError`` unless ``value`` is a positive int (not a bool)."""
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 1:
+        raise ValueError(f"{what} must be a positive int, got {value!r}")
+
+
 def check_positive(what: str, value) -> None:
     """Raise a ``ValueError`` unless ``value`` is a positive number."""
     if not isinstance(value, numbers.Real) or isinstance(value, bool) or not value > 0:

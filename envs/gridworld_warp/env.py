@@ -24,7 +24,15 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.core import DiscreteActions, EnvSpec, NovelReward, check_choice, check_positive, where_done
+from envs.core import (
+    DiscreteActions,
+    EnvSpec,
+    NovelReward,
+    check_choice,
+    check_positive,
+    check_positive_int,
+    where_done,
+)
 from envs.gridworld_warp import reference
 from envs.gridworld_warp.lidar import lidar as warp_lidar
 from envs.gridworld_warp.maps import LAYOUTS, Layout, make_layout
@@ -101,8 +109,7 @@ class GridWorld:
     """A batch of ``num_envs`` GridWorlds sharing one map. See the module docstring for the interface."""
 
     def __init__(self, num_envs: int, config: GridWorldConfig = GridWorldConfig()):
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        check_positive_int("num_envs", num_envs)
         self.config = config
         self.num_envs = num_envs
         self.layout = make_layout(config.layout, dict(config.room_shapes) or None)

@@ -33,7 +33,15 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.core import DiscreteActions, EnvSpec, NovelReward, check_choice, check_positive, where_done
+from envs.core import (
+    DiscreteActions,
+    EnvSpec,
+    NovelReward,
+    check_choice,
+    check_positive,
+    check_positive_int,
+    where_done,
+)
 from envs.maze_raster import reference
 from envs.maze_raster import render as warp_render
 from envs.maze_raster.layouts import LAYOUTS, MazeLayout, make_layout
@@ -132,8 +140,7 @@ class Maze:
     """A batch of ``num_envs`` Mazes sharing one maze. See the module docstring for the interface."""
 
     def __init__(self, num_envs: int, config: MazeConfig = MazeConfig()):
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        check_positive_int("num_envs", num_envs)
         self.config = config
         self.num_envs = num_envs
         self.layout: MazeLayout = make_layout(config.layout, config.size, config.num_rooms, config.seed)

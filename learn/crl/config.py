@@ -9,6 +9,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+from envs.core import check_choice as _choice
+from envs.core import check_positive as _positive
+from envs.core import check_positive_int as _positive_int
 from envs.gridworld_warp import GridWorldConfig
 
 GoalMode = Literal["observational", "latent_single", "latent_sequence"]
@@ -21,19 +24,6 @@ sequences of random length from the same episode.
 """
 
 
-def _positive_int(what: str, value) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-        raise ValueError(f"{what} must be a positive int, got {value!r}")
-
-
-def _positive(what: str, value) -> None:
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or value <= 0:
-        raise ValueError(f"{what} must be a positive number, got {value!r}")
-
-
-def _choice(what: str, value, choices) -> None:
-    if value not in choices:
-        raise ValueError(f"unknown {what} {value!r}; valid choices: {', '.join(map(repr, choices))}")
 
 
 @dataclasses.dataclass(frozen=True)
