@@ -64,7 +64,11 @@ def ratio(rows: list[dict], num: str, den: str) -> float:
     return by[(num, batch)] / by[(den, batch)]
 
 
-BENCHES: dict[str, str] = {"gridworld": "bench.envs:bench_gridworld", "maze": "bench.maze:bench_maze"}
+BENCHES: dict[str, str] = {
+    "gridworld": "bench.envs:bench_gridworld",
+    "maze": "bench.maze:bench_maze",
+    "fetchpush": "bench.fetchpush:bench_fetchpush",
+}
 """Env name -> ``module:function`` returning the result dict (imported on use: env modules import this one)."""
 
 

@@ -11,6 +11,7 @@ from envs.core import BoxActions, DiscreteActions, EnvSpec, NovelReward
 REGISTRY: dict[str, tuple[str, str, str]] = {
     "gridworld": ("envs.gridworld_warp", "GridWorld", "GridWorldConfig"),
     "maze": ("envs.maze_raster", "Maze", "MazeConfig"),
+    "fetchpush": ("envs.fetchpush_brax", "FetchPush", "FetchPushConfig"),
 }
 
 

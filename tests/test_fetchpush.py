@@ -1,0 +1,244 @@
+"""Tests of FetchPush (envs/fetchpush_brax): physics by contact, no hang at B = 1024, images, rewards."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs.fetchpush_brax import OBS_DIM, FetchPush, FetchPushConfig
+from envs.fetchpush_brax import scene as S
+
+B = 8
+
+
+@pytest.fixture(scope="module")
+def env():
+    """State observations, Fetch's 20 substeps; one compiled step shared by the tests."""
+    return envs.make("fetchpush", num_envs=B, obs_type="state")
+
+
+@pytest.fixture(scope="module")
+def step(env):
+    return jax.jit(env.step)
+
+
+@pytest.fixture(scope="module")
+def reset(env):
+    return jax.jit(env.reset)
+
+
+def placed(env, reset, grip, block, key=0):
+    """A reset state with the grip and block put at ``grip``, ``block`` (``f32[3]`` each, every env)."""
+    state = reset(jax.random.key(key))
+    grip = jnp.tile(jnp.asarray(grip, jnp.float32), (env.num_envs, 1))
+    block = jnp.tile(jnp.asarray(block, jnp.float32), (env.num_envs, 1))
+    q = env.make_q(grip, block)
+    return state.replace(q=q, pos=env.positions(q), target=grip, qd=jnp.zeros_like(state.qd))
+
+
+def run(step, state, action, num):
+    action = jnp.tile(jnp.asarray(action, jnp.float32), (state.pos.shape[0], 1))
+    for _ in range(num):
+        state = step(state, action)
+    return state
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="obs_type"):
+        FetchPushConfig(obs_type="pixels")
+    with pytest.raises(ValueError, match="chunk_size"):
+        FetchPushConfig(chunk_size=512)
+    with pytest.raises(ValueError, match="num_envs"):
+        FetchPush(0)
+    with pytest.raises(ValueError, match="unknown config"):
+        envs.make("fetchpush", num_envs=1, colour="red")
+
+
+def test_spec_and_reset(env, reset):
+    state = reset(jax.random.key(0))
+    assert env.spec.obs_shape == (OBS_DIM,) and env.spec.actions.dim == 4 and env.spec.episode_length == 50
+    assert state.obs.shape == (B, OBS_DIM) and state.goal.shape == (B, OBS_DIM) and state.pos.shape == (B, 6)
+    pos = np.asarray(state.pos)
+    np.testing.assert_allclose(pos[:, :3], np.tile(S.GRIPPER_HOME, (B, 1)), atol=1e-6)
+    offset = np.linalg.norm(pos[:, 3:5] - S.GRIPPER_HOME[:2], axis=1)
+    assert (offset >= 0.1 - 1e-6).all() and (np.abs(pos[:, 3:5] - S.GRIPPER_HOME[:2]) <= 0.15 + 1e-6).all()
+    np.testing.assert_allclose(pos[:, 5], S.BLOCK_REST_Z, atol=1e-6)
+    # Fetch's layout: grip, block, block - grip.
+    obs = np.asarray(state.obs)
+    np.testing.assert_allclose(obs[:, :6], pos, atol=1e-6)
+    np.testing.assert_allclose(obs[:, 6:9], pos[:, 3:] - pos[:, :3], atol=1e-6)
+    goal = np.asarray(state.goal)
+    np.testing.assert_allclose(goal[:, 3:6], np.asarray(state.goal_pos), atol=1e-6)
+    assert (np.linalg.norm(goal[:, 3:5] - goal[:, :2], axis=1) < 0.06).all()  # gripper next to the block
+
+
+def test_block_rests(env, step, reset):
+    state = run(step, placed(env, reset, S.GRIPPER_HOME, [1.3, 0.75, S.BLOCK_REST_Z]), [0, 0, 0, 0], 10)
+    np.testing.assert_allclose(
+        np.asarray(state.pos[:, 3:]), np.tile([1.3, 0.75, S.BLOCK_REST_Z], (B, 1)), atol=2e-3
+    )
+    np.testing.assert_allclose(np.asarray(state.pos[:, :3]), np.tile(S.GRIPPER_HOME, (B, 1)), atol=2e-3)
+
+
+def test_push_moves_block_and_it_falls_off_the_edge(env, step, reset):
+    start = placed(env, reset, [1.22, 0.75, 0.43], [1.3, 0.75, S.BLOCK_REST_Z])
+    state = run(step, start, [1, 0, 0, 0], 4)  # 4 steps of 5 cm towards +x
+    block = np.asarray(state.pos[:, 3:])
+    assert (block[:, 0] > 1.3 + 0.1).all(), block  # pushed by contact
+    assert np.abs(block[:, 1] - 0.75).max() < 0.02 and np.abs(block[:, 2] - S.BLOCK_REST_Z).max() < 5e-3
+    state = run(step, state, [1, 0, 0, 0], 8)  # the target stops at x = 1.65, past the edge at 1.55
+    assert (np.asarray(state.pos[:, 5]) < S.TABLE_TOP - 0.05).all()  # it fell
+    assert (np.asarray(env.rewards["block_off_table"](state)) == 1).all()
+
+
+def test_random_steps_no_nan_and_auto_reset(env, step, reset):
+    state = reset(jax.random.key(1))
+    key = jax.random.key(2)
+    resets = 0
+    for i in range(125):  # 125 x 8 = 1,000 env steps, over two episode ends
+        key, sub = jax.random.split(key)
+        state = step(state, env.spec.actions.sample(sub, B))
+        assert np.isfinite(np.asarray(state.obs)).all() and np.isfinite(np.asarray(state.q)).all()
+        done = np.asarray(state.truncated)
+        assert done.all() == ((i + 1) % 50 == 0) and not np.asarray(state.terminated).any()
+        if done.any():
+            resets += 1
+            np.testing.assert_array_equal(np.asarray(state.t), 0)
+            np.testing.assert_allclose(
+                np.asarray(state.pos[:, :3]), np.tile(S.GRIPPER_HOME, (B, 1)), atol=1e-6
+            )
+            np.testing.assert_allclose(
+                np.asarray(state.final_obs[:, :6]), np.asarray(state.final_pos), atol=1e-6
+            )
+            assert not np.allclose(np.asarray(state.final_pos), np.asarray(state.pos))
+        assert set(np.unique(np.asarray(state.reward))) <= {0.0, 1.0}
+    assert resets == 2
+    first = reset(jax.random.key(1))
+    assert not np.allclose(np.asarray(state.goal_pos), np.asarray(first.goal_pos))  # fresh draws, not cached
+
+
+def test_success_reward(env, step, reset):
+    state = placed(env, reset, S.GRIPPER_HOME, [1.3, 0.75, S.BLOCK_REST_Z])
+    state = state.replace(goal_pos=jnp.tile(jnp.array([1.3, 0.78, S.BLOCK_REST_Z]), (B, 1)))
+    assert (np.asarray(step(state, jnp.zeros((B, 4))).reward) == 1).all()
+    state = state.replace(goal_pos=jnp.tile(jnp.array([1.3, 0.81, S.BLOCK_REST_Z]), (B, 1)))
+    assert (np.asarray(step(state, jnp.zeros((B, 4))).reward) == 0).all()
+
+
+def test_novel_rewards_on_hand_placed_states(env, reset):
+    # (gripper xy, block xyz) -> the rewards that must be 1 (the others 0).
+    cases = [
+        ((1.2, 0.6), (1.4, 0.9, 0.425), {"gripper_region_left", "gripper_region_bottom", "block_region_right",
+                                         "block_region_top"}),
+        ((1.0, 0.75), (1.53, 0.6, 0.425), {"gripper_off_table", "block_table_border", "block_region_right",
+                                           "block_region_bottom"}),
+        ((1.3 - 0.01, 1.08), (1.7, 0.75, 0.025), {"gripper_table_border", "gripper_region_top",
+                                                  "gripper_region_left", "block_off_table"}),
+        ((1.3, 0.75 - 0.01), (1.3, 0.75, 0.2), {"gripper_region_bottom", "block_off_table"}),
+    ]  # fmt: skip
+    assert len(env.rewards) == 12
+    assert {r.category for r in env.rewards.values()} == {"gripper", "object"}
+    for grip, block, expected in cases:
+        pos = jnp.asarray([[*grip, 0.5, *block]], jnp.float32)  # f32[1, 6]
+        state = reset(jax.random.key(0)).replace(pos=jnp.tile(pos, (B, 1)))
+        got = {name for name, r in env.rewards.items() if float(r(state)[0]) == 1.0}
+        assert got == expected, (grip, block)
+        for r in env.rewards.values():
+            assert r(state).shape == (B,) and r(state).dtype == jnp.float32
+
+
+def test_sample_states(env):
+    states = jax.jit(env.sample_states, static_argnums=1)(jax.random.key(3), 512)
+    pos = np.asarray(states.pos)
+    assert states.obs.shape == (512, OBS_DIM) and pos.shape == (512, 6)
+    off = np.asarray(env.rewards["block_off_table"](states))
+    assert 0.2 < off.mean() < 0.7  # off-table block positions included
+    assert np.asarray(env.rewards["gripper_off_table"](states)).mean() > 0.2
+    over = off == 0
+    np.testing.assert_allclose(pos[over, 5], S.BLOCK_REST_Z)
+    np.testing.assert_allclose(pos[~over, 5], S.BLOCK_HALF)
+    for r in ("top", "left", "bottom", "right"):
+        assert np.asarray(env.rewards[f"block_region_{r}"](states)).mean() > 0.1
+
+
+@pytest.mark.timeout(240)
+def test_no_hang_at_batch_1024():
+    """MJX under vmap at B >= 512 on one device deadlocked in XLA's batched Cholesky: chunks of 256 avoid
+    it."""
+    big = envs.make("fetchpush", num_envs=1024, obs_type="state", n_substeps=1)
+    state = big.reset(jax.random.key(0))
+    state = jax.jit(big.step)(state, big.spec.actions.sample(jax.random.key(1), 1024))
+    assert np.isfinite(np.asarray(state.obs)).all()
+
+
+# ----------------------------------------------------------------------------------------------------- images
+@pytest.fixture(scope="module")
+def image_env():
+    return envs.make("fetchpush", num_envs=4, obs_type="image", n_substeps=1)
+
+
+@pytest.fixture(scope="module")
+def renderers(image_env):
+    from envs.fetchpush_brax import reference, render
+
+    camera = image_env.camera
+    return (
+        jax.jit(lambda g, b, q: render.render(camera, g, b, q)),
+        jax.jit(lambda g, b, q: reference.render(camera, g, b, q)),
+    )
+
+
+def test_warp_renderer_matches_reference(image_env, renderers):
+    states = jax.jit(image_env.sample_states, static_argnums=1)(jax.random.key(5), 64)
+    q = states.q
+    grip = states.pos[:, :3]
+    # Tilted blocks too: random unit quaternions.
+    quat = jax.random.normal(jax.random.key(6), (64, 4))
+    quat = jnp.concatenate([q[:32, 6:10], quat[32:] / jnp.linalg.norm(quat[32:], axis=1, keepdims=True)])
+    block = q[:, 3:6].at[32:, 2].set(S.BLOCK_REST_Z + 0.01)
+    warp_img, ref_img = (np.asarray(f(grip, block, quat)) for f in renderers)
+    assert warp_img.shape == (64, 64, 64, 3) and warp_img.dtype == np.uint8
+    diff = np.abs(warp_img.astype(int) - ref_img.astype(int)).max(axis=-1)
+    assert (diff <= 1).mean() >= 0.999, (diff > 1).mean()
+    # sample_states renders with the Warp kernel (yaw-only quaternions: the first 32 are unchanged).
+    np.testing.assert_array_equal(np.asarray(states.obs[:32]), warp_img[:32])
+
+
+def _block_column(image):
+    red = (image[..., 0].astype(int) > 150) & (image[..., 1] < 80)  # the block's colour, lit or not
+    cols = np.nonzero(red.any(axis=0))[0]
+    assert cols.size, "block not visible"
+    return cols.mean()
+
+
+def test_block_moved_left_appears_left(renderers):
+    warp_render = renderers[0]
+    grip = jnp.tile(jnp.array([1.3, 1.0, 0.6]), (2, 1))
+    block = jnp.array([[1.3, 0.8, S.BLOCK_REST_Z], [1.15, 0.8, S.BLOCK_REST_Z]])
+    quat = jnp.tile(jnp.array([1.0, 0, 0, 0]), (2, 1))
+    images = np.asarray(warp_render(grip, block, quat))
+    assert _block_column(images[1]) < _block_column(images[0]) - 5
+    assert abs(_block_column(images[0]) - 32) < 8  # x = 1.3 is near the centre (the camera looks at x = 1.25)
+
+
+def test_image_env_steps_and_resets(image_env):
+    state = jax.jit(image_env.reset)(jax.random.key(0))
+    assert (
+        state.obs.shape == (4, 64, 64, 3)
+        and state.obs.dtype == jnp.uint8
+        and state.goal.shape == state.obs.shape
+    )
+    assert not np.array_equal(np.asarray(state.obs), np.asarray(state.goal))
+    step = jax.jit(image_env.step)
+    for _ in range(50):
+        new = step(state, jnp.zeros((4, 4)))
+        if not new.truncated.any():
+            np.testing.assert_array_equal(np.asarray(new.goal), np.asarray(state.goal))
+        state = new
+    assert np.asarray(state.truncated).all()
+    q = state.q
+    np.testing.assert_array_equal(np.asarray(state.obs), np.asarray(image_env.render(q)))
+    assert not np.array_equal(np.asarray(state.final_obs), np.asarray(state.obs))
