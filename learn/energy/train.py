@@ -117,7 +117,7 @@ def train(config: TrainConfig, log=print):
     writer = SummaryWriter(str(config.out / "tb"))
     history = []
     start = time.perf_counter()
-    progress = _progress(config)
+    progress = _Progress(config)
     step = 0
     for i in range(config.updates // config.chunk):
         params, opt_state, metrics = update(params, opt_state, jnp.int32(step), jax.random.fold_in(k_train, i),
@@ -182,7 +182,7 @@ def _flatten(d, prefix=""):
     return out
 
 
-class _progress:
+class _Progress:
     """A rich progress bar over updates (silent when ``config.progress`` is off)."""
 
     def __init__(self, config: TrainConfig):
