@@ -23,7 +23,7 @@ from learn.crl.train import TrainArgs, train
 class CRLDemoConfig:
     """Budgets of the demo's pretraining and novel-reward runs."""
 
-    max_wall_s: float = 120.0
+    max_wall_s: float = 90.0
     """Pretraining wall time per agent."""
     goal_batch_size: int = 32
     """Trajectories per joint goal-space update during CRL (the lattice arrives pretrained on diverse data)."""

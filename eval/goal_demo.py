@@ -22,7 +22,7 @@ class GoalDemoConfig:
     """Sizes of the demo's goal-model runs (small enough for a laptop CPU)."""
 
     lattice_updates: int = 1000
-    paper_updates: int = 300
+    paper_updates: int = 200
     """The paper's space is trained on the first range only (its GRU is the slow part of the demo)."""
     paper_warmup_fraction: float = 0.05
     """Warm-up as a fraction of the run, as in the paper (50k of 1M env steps)."""
