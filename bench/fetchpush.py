@@ -20,7 +20,6 @@ import ctypes.util
 import json
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -29,8 +28,8 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
         os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     ).strip()
 
-from bench.envs import steps_per_second  # noqa: E402 (after XLA_FLAGS)
-from bench.maze import _tail  # noqa: E402
+from bench.anchors import ensure_anchor_venv, tail  # noqa: E402 (after XLA_FLAGS)
+from bench.envs import steps_per_second  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ANCHOR_VENV = ROOT / "runs" / "anchors" / "gymnasium-robotics-venv"
@@ -70,31 +69,6 @@ print(json.dumps(out))
 """
 
 
-def ensure_anchor_venv() -> tuple[Path | None, str]:
-    """The anchor's python, creating its virtual environment on first use; ``(None, reason)`` on failure."""
-    python = ANCHOR_VENV / "bin" / "python"
-    stamp = ANCHOR_VENV / ".installed"
-    if python.exists() and stamp.exists():
-        return python, "ok"
-    try:
-        if not python.exists():
-            subprocess.run(
-                [sys.executable, "-m", "venv", str(ANCHOR_VENV)], check=True, capture_output=True, timeout=300
-            )
-        proc = subprocess.run(
-            [str(python), "-m", "pip", "install", "-q", *ANCHOR_PACKAGES],
-            capture_output=True,
-            text=True,
-            timeout=1800,
-        )
-    except (OSError, subprocess.SubprocessError) as err:
-        return None, f"could not create {ANCHOR_VENV}: {err}"
-    if proc.returncode != 0:
-        return None, f"pip install {' '.join(ANCHOR_PACKAGES)} failed: {_tail(proc.stderr)}"
-    stamp.write_text(" ".join(ANCHOR_PACKAGES) + "\n")
-    return python, "ok"
-
-
 def fetchpush_anchor(seconds: float = 10.0) -> dict:
     """Gymnasium-Robotics FetchPush-v4 steps/s (one env, random actions) with state observations and with
     64x64 images, in a subprocess: ``{"state": ..., "image": ...}``, or ``{"state": None, "image": None,
@@ -102,7 +76,7 @@ def fetchpush_anchor(seconds: float = 10.0) -> dict:
     missing = {"state": None, "image": None}
     if ctypes.util.find_library("EGL") is None:
         return {**missing, "missing": "libEGL not found: apt-get install -y libegl1 libgl1-mesa-dri"}
-    python, reason = ensure_anchor_venv()
+    python, reason = ensure_anchor_venv(ANCHOR_VENV, ANCHOR_PACKAGES)
     if python is None:
         return {**missing, "missing": reason}
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONWARNINGS="ignore")
@@ -119,7 +93,7 @@ def fetchpush_anchor(seconds: float = 10.0) -> dict:
         return {**missing, "missing": f"FetchPush-v4 run failed: {err}"}
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     if proc.returncode != 0 or not lines:
-        return {**missing, "missing": f"FetchPush-v4 run failed (rc {proc.returncode}): {_tail(proc.stderr)}"}
+        return {**missing, "missing": f"FetchPush-v4 run failed (rc {proc.returncode}): {tail(proc.stderr)}"}
     result = json.loads(lines[-1])
     result.update(name="gymnasium-robotics 1.4.2 FetchPush-v4 (mujoco<3.4, MUJOCO_GL=egl)", seconds=seconds)
     return result

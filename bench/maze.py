@@ -14,10 +14,10 @@ import ctypes.util
 import json
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
+from bench.anchors import ensure_anchor_venv, tail
 from bench.envs import ratio, steps_per_second
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,35 +49,6 @@ print(json.dumps({"steps_per_s": steps / (time.perf_counter() - start), "image_s
 """
 
 
-def _tail(text: str, n: int = 400) -> str:
-    return " ".join(text.strip().split())[-n:]
-
-
-def ensure_anchor_venv() -> tuple[Path | None, str]:
-    """The anchor's python, creating its virtual environment on first use; ``(None, reason)`` on failure."""
-    python = ANCHOR_VENV / "bin" / "python"
-    stamp = ANCHOR_VENV / ".installed"
-    if python.exists() and stamp.exists():
-        return python, "ok"
-    try:
-        if not python.exists():
-            subprocess.run(
-                [sys.executable, "-m", "venv", str(ANCHOR_VENV)], check=True, capture_output=True, timeout=300
-            )
-        proc = subprocess.run(
-            [str(python), "-m", "pip", "install", "-q", *ANCHOR_PACKAGES],
-            capture_output=True,
-            text=True,
-            timeout=1800,
-        )
-    except (OSError, subprocess.SubprocessError) as err:
-        return None, f"could not create {ANCHOR_VENV}: {err}"
-    if proc.returncode != 0:
-        return None, f"pip install {' '.join(ANCHOR_PACKAGES)} failed: {_tail(proc.stderr)}"
-    stamp.write_text(" ".join(ANCHOR_PACKAGES) + "\n")
-    return python, "ok"
-
-
 def memory_maze_anchor(seconds: float = 10.0) -> dict:
     """Memory Maze 9x9 steps/s (one env, random actions) in a subprocess; ``{"steps_per_s": None, "missing":
     reason}`` when it cannot run."""
@@ -86,7 +57,7 @@ def memory_maze_anchor(seconds: float = 10.0) -> dict:
             "steps_per_s": None,
             "missing": "libEGL not found: apt-get install -y libegl1 libgl1-mesa-dri",
         }
-    python, reason = ensure_anchor_venv()
+    python, reason = ensure_anchor_venv(ANCHOR_VENV, ANCHOR_PACKAGES)
     if python is None:
         return {"steps_per_s": None, "missing": reason}
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONWARNINGS="ignore")
@@ -104,7 +75,7 @@ def memory_maze_anchor(seconds: float = 10.0) -> dict:
     if proc.returncode != 0 or not lines:
         return {
             "steps_per_s": None,
-            "missing": f"Memory Maze run failed (rc {proc.returncode}): {_tail(proc.stderr)}",
+            "missing": f"Memory Maze run failed (rc {proc.returncode}): {tail(proc.stderr)}",
         }
     result = json.loads(lines[-1])
     result.update(name="memory-maze 9x9 (dm_control, MUJOCO_GL=egl)", seconds=seconds)
