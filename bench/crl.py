@@ -1,4 +1,4 @@
-"""CRL update throughput: ``python -m bench.crl [--preset default] [--batch-sizes 256 1024] [--out FILE]``.
+"""CRL update throughput: ``python -m bench.crl [--preset cpu-small] [--batch-sizes 256 1024] [--out FILE]``.
 
 Times the jitted, donated ``update`` of ``learn.crl.make_train`` (each call: ``updates_per_chunk`` x [collect
 ``steps_per_update`` env steps over ``num_envs`` envs -> insert -> one SGD step]). Compiles first, then takes
@@ -46,7 +46,7 @@ def main(argv=None) -> dict:
     """CLI entry point."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="gridworld", choices=sorted(PRESETS))
-    parser.add_argument("--preset", default="default")
+    parser.add_argument("--preset", default="cpu-small")
     parser.add_argument("--batch-sizes", type=int, nargs="*", default=None, help="default: the preset's")
     parser.add_argument("--updates-per-chunk", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=3)

@@ -35,7 +35,7 @@ def run_crl_demo(out: Path, lattice, config: CRLDemoConfig = CRLDemoConfig(), lo
     """``lattice = (space, params)``: the goal space pretrained on diverse data (it keeps training jointly)."""
     space, goal_params = lattice
     agents = {}
-    base = PRESETS["gridworld"]["default"]
+    base = PRESETS["gridworld"]["cpu-small"]
     for name, goals, gs, gp in (("observational", "observational", None, None), ("ours", "latent_single", space,
                                                                                    goal_params)):  # fmt: skip
         cfg = dataclasses.replace(base, goals=goals, goal_batch_size=config.goal_batch_size)
@@ -56,8 +56,7 @@ def run_crl_demo(out: Path, lattice, config: CRLDemoConfig = CRLDemoConfig(), lo
         env_kwargs = cfg.env_kwargs
         reward_names = list(make(cfg.env, num_envs=1, **env_kwargs).rewards)
         log(f"novel rewards ({name}): {len(reward_names)} rewards x {config.seeds} seeds")
-        actor = state.params.actor
-        runs = [adapt_and_evaluate(cfg.env, env_kwargs, nets, actor, gs, state.goal_params, reward_names,
+        runs = [adapt_and_evaluate(cfg.env, env_kwargs, nets, state.params, gs, state.goal_params, reward_names,
                                    jax.random.key(100 + seed), config.novel) for seed in range(config.seeds)]
         per_agent[name] = {r: summarise([run[r] for run in runs]) for r in reward_names}
     env = make(base.env, num_envs=1, **base.env_kwargs)

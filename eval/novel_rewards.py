@@ -45,22 +45,23 @@ class NovelRewardConfig:
 
 
 def make_episodes(env_name: str, env_kwargs: dict, nets, num_envs: int, episode_length: int, deterministic: bool):
-    """A jitted ``(actor_params, goal f32[G], key) -> (obs f32[T, B, ...], rewards f32[T, B, K])``: one episode of
+    """A jitted ``(agent_params, goal f32[G], key) -> (obs f32[T, B, ...], rewards f32[T, B, K])``: one episode of
     ``episode_length`` steps per env from random starts, the policy conditioned on ``goal``; ``rewards`` holds
     every reward of the library (in ``env.rewards`` order) at each reached state."""
-    kwargs = dict(env_kwargs, episode_length=episode_length, terminate_at_goal=False)
+    # One step longer than the rollout and no termination at the goal: no auto-reset happens within it, so the
+    # state after each step is the one the step reached (rewards are functions of it).
+    kwargs = dict(env_kwargs, episode_length=episode_length + 1, terminate_at_goal=False)
     env = envs.make(env_name, num_envs=num_envs, **kwargs)
     rewards = list(env.rewards.values())
 
-    def run(actor_params, goal, key):
+    def run(agent_params, goal, key):
         k_reset, k_act = jax.random.split(key)
         goals = jnp.broadcast_to(goal, (num_envs,) + goal.shape)
 
         def step(state, key):
-            action, _ = policy_action(nets, actor_params, state.obs, goals, key, deterministic)
+            action, _ = policy_action(nets, agent_params, state.obs, goals, key, deterministic)
             nxt = env.step(state, action)
-            reached = nxt.replace(pos=nxt.final_pos)
-            return nxt, (nxt.final_obs, jnp.stack([r(reached) for r in rewards], axis=-1))
+            return nxt, (nxt.obs, jnp.stack([r(nxt) for r in rewards], axis=-1))
 
         _, (obs, rew) = jax.lax.scan(step, env.reset(k_reset), jax.random.split(k_act, episode_length))
         return obs, rew
@@ -68,9 +69,11 @@ def make_episodes(env_name: str, env_kwargs: dict, nets, num_envs: int, episode_
     return env, jax.jit(run)
 
 
-def adapt_and_evaluate(env_name, env_kwargs, nets, actor_params, goal_space, goal_params, reward_names, key,
+def adapt_and_evaluate(env_name, env_kwargs, nets, agent_params, goal_space, goal_params, reward_names, key,
                        config: NovelRewardConfig = NovelRewardConfig(), deterministic: bool = False) -> dict:
     """Run the adaptation for each reward in ``reward_names`` and return ``{reward: criteria per episode}``.
+
+    ``agent_params``: the pretrained agent's ``CRLParams`` (``nets`` from ``learn.crl.agent.make_agent``).
 
     ``goal_space=None`` means observational goals (the goal is an observation, encoded with the cosine
     baseline's generator)."""
@@ -98,7 +101,7 @@ def adapt_and_evaluate(env_name, env_kwargs, nets, actor_params, goal_space, goa
             if goal is None:  # no reward seen yet: explore towards a random observation's goal
                 probe = env.sample_states(k_rand, 1)
                 goal = to_goals(probe.obs)[0]
-            obs, rew = episodes(actor_params, goal, k_round)
+            obs, rew = episodes(agent_params, goal, k_round)
             goals_seen.append(np.asarray(to_goals(obs.reshape((-1,) + obs.shape[2:]))))
             rewards_seen.append(np.asarray(rew[..., index]).reshape(-1))
             r_all = np.concatenate(rewards_seen)
@@ -108,6 +111,6 @@ def adapt_and_evaluate(env_name, env_kwargs, nets, actor_params, goal_space, goa
                 goal = None
         if goal is None:
             goal = to_goals(env.sample_states(jax.random.fold_in(k, 99_999), 1).obs)[0]
-        _, rew = evaluation(actor_params, goal, jax.random.fold_in(k, 10_000))
+        _, rew = evaluation(agent_params, goal, jax.random.fold_in(k, 10_000))
         results[name] = episode_criteria(np.asarray(rew[..., index]).T)  # [E, T]
     return results

@@ -85,7 +85,8 @@ def test_relabeled_goals_of_a_real_run_are_own_future(tiny_run):
 
 # ---------------------------------------------------------------------------------- relabeling on a crafted ring
 def crafted_buffer(capacity=64, num_envs=3, steps=160, seed=0):
-    """A ring written in chunks of 4 with random episode lengths; ``obs = (time, env, episode)``."""
+    """A ring written in chunks of 4 with random episode lengths; ``obs = (time, env, episode)``, the identity of
+    a reached observation ``10 * time + env``."""
     rng = np.random.default_rng(seed)
     buf = rb.init_buffer(capacity, num_envs, (3,), jnp.float32, (), jnp.int32)
     episode = np.zeros(num_envs, np.int32)
@@ -102,7 +103,7 @@ def crafted_buffer(capacity=64, num_envs=3, steps=160, seed=0):
             episode = episode + done
             left = np.where(done, rng.integers(1, 12, num_envs), left)
         buf = rb.insert(buf, jnp.asarray(obs), jnp.zeros((4, num_envs), jnp.int32), jnp.asarray(nxt),
-                        jnp.asarray(np.stack(ids)))
+                        jnp.asarray(np.stack(ids)), next_ids=jnp.asarray(nxt[..., 0] * 10 + nxt[..., 1], jnp.int32))
     return buf
 
 
@@ -127,7 +128,8 @@ def test_goals_and_sequences_stay_in_episode_and_future(steps):
 
 def test_goal_model_windows_never_cross_episodes():
     buf = crafted_buffer(steps=160)
-    traj = np.asarray(rb.sample_trajectories(buf, jax.random.key(1), 512, 10))
+    traj, ids = map(np.asarray, rb.sample_trajectories(buf, jax.random.key(1), 512, 10))
+    assert (ids == traj[:, :, 0] * 10 + traj[:, :, 1]).all()  # each observation's identity travels with it
     assert (traj[:, :, 2] == traj[:, :1, 2]).all()  # one episode per window
     assert (traj[:, :, 1] == traj[:, :1, 1]).all()
     steps = np.diff(traj[:, :, 0], axis=1)

@@ -138,6 +138,11 @@ class GridWorld:
         row = jnp.clip(jnp.floor(pos[..., 1]).astype(jnp.int32), 0, self.height - 1)
         return row * self.width + col
 
+    def observation_ids(self, state: GridWorldState, final: bool = False) -> jax.Array:
+        """``int32[B]`` identity of what each env observes (its cell): equal ids, equal observations, so subset
+        labels between sequences are exact. ``final``: of the observation the last step reached (``final_obs``)."""
+        return self.cell_index(state.final_pos if final else state.pos)
+
     def observe(self, pos: jax.Array) -> jax.Array:
         """Observations ``f32[N, R]`` at positions ``f32[N, 2]`` (one LiDAR launch)."""
         heading = jnp.zeros(pos.shape[:1], jnp.float32)

@@ -77,6 +77,8 @@ class MazeConfig:
     goal_radius: float = 0.5
     goal_heading_tol: float = math.pi / 6
     episode_length: int = 100
+    terminate_at_goal: bool = True
+    """End the episode on reaching the goal pose (the goal-reaching task); off for reward-driven rollouts."""
     view_centre: int = 16
     """Width in pixel columns of the centre region the ``look_*`` rewards look at."""
     look_wall_distance: float = 1.5
@@ -175,6 +177,61 @@ class Maze:
         col = jnp.clip(jnp.floor(pos[..., 0]).astype(jnp.int32), 0, self.width - 1)
         row = jnp.clip(jnp.floor(pos[..., 1]).astype(jnp.int32), 0, self.height - 1)
         return row * self.width + col
+
+    # An observation's identity is its pose binned into half cells and heading bins of two turn steps (12 bins
+    # of 30 degrees at the default pi / 12, a third of the 90-degree field of view). Measured on 20,000 uniform
+    # poses of the default maze (mean absolute pixel difference, 0-255): two images with one id differ by 8.6
+    # on average, as much as the images before and after one action (7.1 forward, 8.5 turn), against 29 for
+    # random pairs; whole cells and 8 bins give 13 (coarser ids would call different views "the same"), quarter
+    # cells and 24 bins 5.5 with 5x the ids (finer ones split near-identical views, e.g. a turn and back).
+    ID_CELL_SPLIT = 2
+    """Position bins per cell side of the observation ids (2: half cells, two forward steps wide)."""
+    ID_TURNS_PER_BIN = 2
+    """Turn steps per heading bin of the observation ids."""
+
+    @property
+    def num_heading_bins(self) -> int:
+        """Heading bins of the observation ids: ``round(2 pi / (ID_TURNS_PER_BIN * turn_step))``, at least 1."""
+        return max(1, round(2 * math.pi / (self.ID_TURNS_PER_BIN * self.config.turn_step)))
+
+    @property
+    def num_observation_ids(self) -> int:
+        """Ids range over ``[0, num_observation_ids)`` (walls included; only free sub-cells occur)."""
+        return self.height * self.width * self.ID_CELL_SPLIT**2 * self.num_heading_bins
+
+    def pose_ids(self, pos: jax.Array, heading: jax.Array) -> jax.Array:
+        """``int32[...]`` observation id of poses ``pos: f32[..., 2]``, ``heading: f32[...]``: the sub-cell
+        (``ID_CELL_SPLIT`` per cell side, row-major) times ``num_heading_bins`` plus the heading bin."""
+        split, bins = self.ID_CELL_SPLIT, self.num_heading_bins
+        col = jnp.clip(jnp.floor(pos[..., 0] * split).astype(jnp.int32), 0, self.width * split - 1)
+        row = jnp.clip(jnp.floor(pos[..., 1] * split).astype(jnp.int32), 0, self.height * split - 1)
+        turn = jnp.floor(wrap_angle(heading) * jnp.float32(bins / (2 * math.pi))).astype(jnp.int32) % bins
+        return (row * (self.width * split) + col) * bins + turn
+
+    def observation_ids(self, state: MazeState, final: bool = False) -> jax.Array:
+        """``int32[B]`` identity of what each env observes (:meth:`pose_ids` of its pose): equal ids, nearly the
+        same image, so subset labels between sequences are exact over ids. ``final``: of the image the last
+        step reached (``final_obs``, at ``final_pos`` / ``final_heading``)."""
+        if final:
+            return self.pose_ids(state.final_pos, state.final_heading)
+        return self.pose_ids(state.pos, state.heading)
+
+    def id_poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One representative pose per observation id of the free region: the centre of every free sub-cell
+        facing the centre of every heading bin. Returns ``pos: f32[C, 2]``, ``heading: f32[C]`` and their ids
+        ``int32[C]`` (distinct, sorted). Sub-cell centres are ``1 / (2 ID_CELL_SPLIT)`` from the cell's sides,
+        inside the agent's free region while ``agent_radius`` is smaller (0.2 < 0.25 by default)."""
+        split, bins = self.ID_CELL_SPLIT, self.num_heading_bins
+        sub = (np.arange(split, dtype=np.float32) + 0.5) / split  # f32[split]
+        cells = self.layout.free_cells[:, ::-1].astype(np.float32)  # f32[F, 2] (x, y) lower corners
+        offsets = np.stack(np.meshgrid(sub, sub, indexing="ij"), -1).reshape(-1, 2)[:, ::-1]  # f32[split^2, 2]
+        pos = (cells[:, None] + offsets[None]).reshape(-1, 2)  # f32[F * split^2, 2]
+        heading = ((np.arange(bins, dtype=np.float32) + 0.5) * (2 * math.pi / bins)).astype(np.float32)
+        pos = np.repeat(pos, bins, axis=0)
+        heading = np.tile(heading, len(pos) // bins)
+        ids = np.asarray(self.pose_ids(jnp.asarray(pos), jnp.asarray(heading)))
+        order = np.argsort(ids)
+        return pos[order], heading[order], ids[order]
 
     def _neighbour_walls(self, x: jax.Array, y: jax.Array):
         """For each of the 9 cells around the points ``(x, y)`` (``f32[N]`` each): ``(is_wall, col, row)``,
@@ -295,7 +352,7 @@ class Maze:
         pos, heading = self.move(state.pos, state.heading, action)
         close = jnp.sqrt(jnp.sum((pos - state.goal_pos) ** 2, axis=1)) < self.config.goal_radius
         aligned = angle_diff(heading, state.goal_heading) < self.config.goal_heading_tol
-        terminated = close & aligned
+        terminated = close & aligned & self.config.terminate_at_goal
         t = state.t + 1
         truncated = (t >= self.config.episode_length) & ~terminated
         done = terminated | truncated

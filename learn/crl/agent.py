@@ -99,9 +99,7 @@ def make_agent(config: CRLConfig, goal_space: GoalSpace | None = None):
     _check(config, goal_space)
     env = make_env(config, config.num_envs)
     spec = env.spec
-    obs_rank = len(spec.obs_shape)
-    goal_rank = obs_rank if goal_space is None else 1
-    nets = make_nets(config.network, spec.actions, obs_rank, goal_rank)
+    nets = make_nets(config.network, spec.actions, len(spec.obs_shape), obs_goals=goal_space is None)
     return env, nets, GoalEncoding(goal_space)
 
 
@@ -118,6 +116,7 @@ def make_train(
     env, nets, goals = make_agent(config, goal_space)
     spec = env.spec
     discrete = isinstance(spec.actions, DiscreteActions)
+    has_ids = hasattr(env, "observation_ids")
     num_envs, horizon = config.num_envs, config.episode_length
     max_seq = config.max_seq_len if config.goals == "latent_sequence" else 1
     seq_fraction = config.seq_fraction if config.goals == "latent_sequence" else 0.0
@@ -142,7 +141,7 @@ def make_train(
             buffer=buffer,
             params=params,
             goal_params=params0,
-            opt_critic=tx_critic.init((params.sa, params.goal)),
+            opt_critic=tx_critic.init((params.encoder, params.sa, params.goal)),
             opt_actor=tx_actor.init(params.actor),
             opt_alpha=tx_alpha.init(params.log_alpha),
             opt_goal=tx_goal.init(params0),
@@ -158,7 +157,7 @@ def make_train(
             env_state, episode_id = carry
             goal = goals.single(state.goal_params, env_state.goal)  # f32[E, G]
             k_pi, k_eps, k_rand = jax.random.split(key, 3)
-            action, stored = policy_action(nets, state.params.actor, env_state.obs, goal, k_pi, False)
+            action, stored = policy_action(nets, state.params, env_state.obs, goal, k_pi, False)
             if config.explore_epsilon > 0:
                 explore = jax.random.uniform(k_eps, (num_envs,)) < config.explore_epsilon  # bool[E]
                 rand = spec.actions.sample(k_rand, num_envs)
@@ -169,13 +168,14 @@ def make_train(
                     stored = jnp.where(explore[:, None], unscale_action(spec.actions, rand), stored)
             nxt = env.step(env_state, action)
             done = nxt.terminated | nxt.truncated  # bool[E]
-            out = (env_state.obs, stored, nxt.final_obs, episode_id, done, nxt.terminated)
+            ids = env.observation_ids(nxt, final=True) if has_ids else episode_id  # int32[E]
+            out = (env_state.obs, stored, nxt.final_obs, episode_id, done, nxt.terminated, ids)
             return (nxt, episode_id + done.astype(jnp.int32)), out
 
         keys = jax.random.split(key, config.steps_per_update)
         (env_state, episode_id), out = jax.lax.scan(step, (state.env_state, state.episode_id), keys)
-        obs, stored, next_obs, ids, done, terminated = out  # leading [T, E]
-        buffer = rb.insert(state.buffer, obs, stored, next_obs, ids)
+        obs, stored, next_obs, episode, done, terminated, ids = out  # leading [T, E]
+        buffer = rb.insert(state.buffer, obs, stored, next_obs, episode, ids if has_ids else None)
         stats = {"episodes": jnp.sum(done), "successes": jnp.sum(terminated)}
         return state.replace(env_state=env_state, episode_id=episode_id, buffer=buffer), stats
 
@@ -185,18 +185,22 @@ def make_train(
                                 max_seq, seq_fraction)
         params = state.params
         goal = jax.lax.stop_gradient(goals.sequence(state.goal_params, batch.goal_obs, batch.goal_mask))
+        if nets.goal_norm:  # the statistics first, so that this batch is standardised by them as well
+            params = params.replace(goal_stats=params.goal_stats.update(goal, config.network.goal_stats_rate))
 
         def c_loss(critic):
-            return critic_loss(nets, critic[0], critic[1], batch.obs, batch.action, goal, config.loss)
+            return critic_loss(nets, critic, params, batch.obs, batch.action, goal, config.loss)
 
-        (lc, mc), grads = jax.value_and_grad(c_loss, has_aux=True)((params.sa, params.goal))
-        updates, opt_critic = tx_critic.update(grads, state.opt_critic, (params.sa, params.goal))
-        sa, goal_net = optax.apply_updates((params.sa, params.goal), updates)
+        critic = (params.encoder, params.sa, params.goal)
+        (lc, mc), grads = jax.value_and_grad(c_loss, has_aux=True)(critic)
+        updates, opt_critic = tx_critic.update(grads, state.opt_critic, critic)
+        encoder, sa, goal_net = optax.apply_updates(critic, updates)
 
         # The actor sees some other row's goal in a fraction of rows (far goals, as at evaluation).
         k_actor, k_mix = jax.random.split(k_actor)
         use_other = jax.random.uniform(k_mix, (config.batch_size,)) < config.loss.actor_random_goals  # bool[B]
-        actor_goal = jnp.where(use_other[:, None], jnp.roll(goal, 1, axis=0), goal)  # f32[B, G]
+        use_other = use_other.reshape(use_other.shape + (1,) * (goal.ndim - 1))
+        actor_goal = jnp.where(use_other, jnp.roll(goal, 1, axis=0), goal)  # f32[B, *goal]
 
         def a_loss(actor):
             return actor_loss(nets, actor, params, batch.obs, actor_goal, k_actor, config.loss)
@@ -215,18 +219,19 @@ def make_train(
             metrics |= {"alpha_loss": lt, "alpha": jnp.exp(log_alpha)}
 
         goal_params, opt_goal = state.goal_params, state.opt_goal
-        if goal_space is not None:
-            traj = rb.sample_trajectories(state.buffer, k_traj, config.goal_batch_size, config.goal_traj_len)
+        if goal_space is not None and config.train_goal_space:
+            traj, traj_ids = rb.sample_trajectories(state.buffer, k_traj, config.goal_batch_size,
+                                                    config.goal_traj_len)
 
-            def g_loss(gp):
-                return goal_space.loss(gp, traj, k_goal, state.env_steps)
+            def g_loss(gp):  # exact subset labels from the observations' identities where the env has them
+                return goal_space.loss(gp, traj, k_goal, state.env_steps, traj_ids if has_ids else None)
 
             (lg, mg), grads = jax.value_and_grad(g_loss, has_aux=True)(state.goal_params)
             updates, opt_goal = tx_goal.update(grads, state.opt_goal, state.goal_params)
             goal_params = optax.apply_updates(state.goal_params, updates)
             metrics |= {"goal_loss": lg, **{f"goal/{k}": v for k, v in mg.items()}}
 
-        new_params = CRLParams(sa=sa, goal=goal_net, actor=actor, log_alpha=log_alpha)
+        new_params = params.replace(encoder=encoder, sa=sa, goal=goal_net, actor=actor, log_alpha=log_alpha)
         state = state.replace(params=new_params, goal_params=goal_params, opt_critic=opt_critic,
                               opt_actor=opt_actor, opt_alpha=opt_alpha, opt_goal=opt_goal,
                               updates=state.updates + 1)
@@ -267,7 +272,7 @@ def make_evaluate(config: CRLConfig, goal_space: GoalSpace | None = None, num_ep
         def step(carry, key):
             env_state, finished, success = carry
             goal = goals.single(goal_params, env_state.goal)
-            action, _ = policy_action(nets, params.actor, env_state.obs, goal, key, config.eval_deterministic)
+            action, _ = policy_action(nets, params, env_state.obs, goal, key, config.eval_deterministic)
             nxt = env.step(env_state, action)
             success = success | (~finished & nxt.terminated)
             finished = finished | nxt.terminated | nxt.truncated

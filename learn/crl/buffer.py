@@ -26,6 +26,7 @@ class Buffer:
     obs: jax.Array  # f32[C, E, *obs]: s_t
     action: jax.Array  # int32[C, E] or f32[C, E, A]: a_t
     next_obs: jax.Array  # f32[C, E, *obs]: s_{t+1}, the observation a_t reached
+    next_ids: jax.Array  # int32[C, E]: identity of s_{t+1} (``env.observation_ids``; -1 where the env has none)
     episode: jax.Array  # int32[C, E]: per-env episode id, -1 where never written
     ptr: jax.Array  # int32[]: next row to write
     count: jax.Array  # int32[]: rows written so far, saturating at C
@@ -47,14 +48,16 @@ def init_buffer(capacity: int, num_envs: int, obs_shape, obs_dtype, action_shape
         obs=jnp.zeros((capacity, num_envs) + tuple(obs_shape), obs_dtype),
         action=jnp.zeros((capacity, num_envs) + tuple(action_shape), action_dtype),
         next_obs=jnp.zeros((capacity, num_envs) + tuple(obs_shape), obs_dtype),
+        next_ids=jnp.full((capacity, num_envs), -1, jnp.int32),
         episode=jnp.full((capacity, num_envs), -1, jnp.int32),
         ptr=jnp.zeros((), jnp.int32),
         count=jnp.zeros((), jnp.int32),
     )
 
 
-def insert(buffer: Buffer, obs, action, next_obs, episode) -> Buffer:
-    """Write ``T`` time steps for all envs (leading axes ``[T, E]``) at the write pointer.
+def insert(buffer: Buffer, obs, action, next_obs, episode, next_ids=None) -> Buffer:
+    """Write ``T`` time steps for all envs (leading axes ``[T, E]``) at the write pointer (``next_ids``: the
+    identities of ``next_obs``, if the env has them).
 
     ``C`` must be a multiple of ``T`` (checked in the config), so a chunk never wraps.
     """
@@ -68,6 +71,7 @@ def insert(buffer: Buffer, obs, action, next_obs, episode) -> Buffer:
         obs=put(buffer.obs, obs),
         action=put(buffer.action, action),
         next_obs=put(buffer.next_obs, next_obs),
+        next_ids=buffer.next_ids if next_ids is None else put(buffer.next_ids, next_ids),
         episode=put(buffer.episode, episode),
         ptr=(ptr + t) % buffer.capacity,
         count=jnp.minimum(buffer.count + t, buffer.capacity),
@@ -160,8 +164,9 @@ def sample_batch(
     )
 
 
-def sample_trajectories(buffer: Buffer, key: jax.Array, n: int, length: int) -> jax.Array:
-    """``f32[n, length, *obs]`` windows of reached observations ``s_{t+1}, s_{t+2}, ...`` within one episode.
+def sample_trajectories(buffer: Buffer, key: jax.Array, n: int, length: int) -> tuple[jax.Array, jax.Array]:
+    """``f32[n, length, *obs]`` windows of reached observations ``s_{t+1}, s_{t+2}, ...`` within one episode, and
+    their identities ``int32[n, length]`` (``-1`` where the env has none).
 
     A window that would run past its episode's end repeats the episode's last observation instead (as if the
     agent stayed), so no window ever mixes two episodes.
@@ -171,4 +176,4 @@ def sample_trajectories(buffer: Buffer, key: jax.Array, n: int, length: int) -> 
     last = same.sum(axis=1) - 1  # int32[n]
     idx = jnp.minimum(jnp.arange(length)[None, :], last[:, None])  # int32[n, L]
     rows = (row[:, None] + idx) % buffer.capacity
-    return buffer.next_obs[rows, env[:, None]]
+    return buffer.next_obs[rows, env[:, None]], buffer.next_ids[rows, env[:, None]]

@@ -7,12 +7,18 @@ holds the default config per env, a tiny one for tests and a paper-scale one (a 
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Annotated, Literal
+
+import tyro
 
 from envs.core import check_choice as _choice
 from envs.core import check_positive as _positive
 from envs.core import check_positive_int as _positive_int
+from envs.fetchpush_brax import FetchPushConfig
 from envs.gridworld_warp import GridWorldConfig
+from envs.maze_raster import MazeConfig
+
+ENVS = ("gridworld", "maze", "fetchpush")
 
 GoalMode = Literal["observational", "latent_single", "latent_sequence"]
 """Which goals the agent is conditioned on and relabels with.
@@ -38,6 +44,11 @@ class NetworkConfig:
     """Critic logits: ``phi . psi`` (Eysenbach et al. 2022) or ``-|phi - psi|`` (Zheng et al. 2024)."""
     image_features: int = 256
     """Nature-CNN features for image observations."""
+    latent_goal_norm: bool = True
+    """Standardise latent goals per dimension by running statistics of the training batches before ``psi`` and
+    the actor (a goal space's latents are large and offset: unnormalised, the agent barely learns from them)."""
+    goal_stats_rate: float = 0.01
+    """EMA rate of those statistics (an exact running mean over the first ``1 / rate`` batches)."""
 
     def __post_init__(self):
         _positive_int("repr_dim", self.repr_dim)
@@ -46,6 +57,8 @@ class NetworkConfig:
                 raise ValueError(f"{what} must be a non-empty tuple of positive ints, got {widths!r}")
         _choice("energy", self.energy, ("dot", "l2"))
         _positive_int("image_features", self.image_features)
+        if not 0.0 < self.goal_stats_rate <= 1.0:
+            raise ValueError(f"goal_stats_rate must be in (0, 1], got {self.goal_stats_rate!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,13 +113,18 @@ class OptimConfig:
 class CRLConfig:
     """Everything ``make_train`` needs: env, sizes, relabeling mode, objectives and optimisers."""
 
-    env: Literal["gridworld"] = "gridworld"
+    env: Literal["gridworld", "maze", "fetchpush"] = "gridworld"
     gridworld: GridWorldConfig = GridWorldConfig()
     """Config of the GridWorld env (used when ``env == "gridworld"``)."""
+    maze: MazeConfig = MazeConfig()
+    """Config of the maze (used when ``env == "maze"``)."""
+    fetchpush: FetchPushConfig = FetchPushConfig()
+    """Config of FetchPush (used when ``env == "fetchpush"``)."""
     num_envs: int = 16
     """Batched envs collecting experience."""
     steps_per_update: int = 16
-    """Env steps (over all ``num_envs``) collected before each SGD step (paper A.4: 16)."""
+    """Steps of every env collected before each SGD step (``steps_per_update * num_envs`` transitions; paper
+    A.4: 16)."""
     updates_per_chunk: int = 100
     """SGD steps in one call of the jitted ``update`` (its ``lax.scan`` length)."""
     batch_size: int = 256
@@ -118,6 +136,9 @@ class CRLConfig:
     """``latent_sequence``: relabeled sequences have a length drawn uniformly from 1..max_seq_len."""
     seq_fraction: float = 0.5
     """``latent_sequence``: fraction of each batch relabeled with a sequence (the rest: single observations)."""
+    train_goal_space: bool = True
+    """Goal-space modes: train the goal space jointly in every update (paper A.4), else keep it fixed (e.g. as
+    pretrained on diverse data), so the goals the agent is conditioned on do not move."""
     goal_batch_size: int = 256
     """Trajectories per goal-space SGD step (paper A.3: 256)."""
     goal_traj_len: int = 32
@@ -129,13 +150,14 @@ class CRLConfig:
     collect with longer episodes (``gridworld.episode_length``) for longer-range hindsight goals."""
     eval_deterministic: bool = False
     """Evaluate the mode of the policy (else, the default: sample it; sampling escapes loops)."""
-    network: NetworkConfig = NetworkConfig()
-    loss: LossConfig = LossConfig()
-    optim: OptimConfig = OptimConfig()
+    # The components' fields are flags of their own names; the env configs keep their prefix (``--maze.size``).
+    network: Annotated[NetworkConfig, tyro.conf.OmitArgPrefixes] = NetworkConfig()
+    loss: Annotated[LossConfig, tyro.conf.OmitArgPrefixes] = LossConfig()
+    optim: Annotated[OptimConfig, tyro.conf.OmitArgPrefixes] = OptimConfig()
     seed: int = 0
 
     def __post_init__(self):
-        _choice("env", self.env, ("gridworld",))
+        _choice("env", self.env, ENVS)
         _choice("goals", self.goals, ("observational", "latent_single", "latent_sequence"))
         for name in ("num_envs", "steps_per_update", "updates_per_chunk", "batch_size", "buffer_capacity",
                      "max_seq_len", "goal_batch_size", "goal_traj_len"):
@@ -161,12 +183,17 @@ class CRLConfig:
     @property
     def env_kwargs(self) -> dict:
         """Keyword arguments of ``envs.make`` for ``env`` (static Python, never passed into jitted code)."""
-        return dataclasses.asdict(self.gridworld)
+        return dataclasses.asdict(self.env_config)
+
+    @property
+    def env_config(self) -> GridWorldConfig | MazeConfig | FetchPushConfig:
+        """The config dataclass of ``env``."""
+        return getattr(self, self.env)
 
     @property
     def episode_length(self) -> int:
         """Maximum episode length of the configured env."""
-        return self.gridworld.episode_length
+        return self.env_config.episode_length
 
     @property
     def eval_env_kwargs(self) -> dict:
@@ -182,26 +209,53 @@ class CRLConfig:
         return self.steps_per_update * self.num_envs
 
 
-PRESETS: dict[str, dict[str, CRLConfig]] = {
-    "gridworld": {
-        "default": CRLConfig(),
-        "tiny": CRLConfig(
-            gridworld=GridWorldConfig(layout="one_room", episode_length=10),
-            num_envs=16,
-            updates_per_chunk=50,
-            batch_size=64,
-            buffer_capacity=512,
-            network=NetworkConfig(critic_hidden=(64, 64), actor_hidden=(64, 64)),
-            goal_batch_size=16,
-            goal_traj_len=8,
-            explore_epsilon=0.0,
-            eval_deterministic=True,
-            optim=OptimConfig(critic_lr=3e-4, actor_lr=3e-4),
-        ),
-        "paper": CRLConfig(
-            num_envs=256, batch_size=2048, buffer_capacity=4096, explore_epsilon=0.0,
-            optim=OptimConfig(critic_lr=3e-4, actor_lr=3e-4),
-        ),
+_TINY_NETS = NetworkConfig(critic_hidden=(64, 64), actor_hidden=(64, 64), image_features=64)
+
+
+def _presets(env: str, env_config, cpu_small: dict, tiny: dict, image: bool) -> dict[str, CRLConfig]:
+    """The four named configs of one env; ``paper`` and ``gpu`` follow A.3-A.4 (batch 2048, or 128 for images)."""
+    big_batch = 128 if image else 2048
+
+    def config(**fields) -> CRLConfig:
+        return CRLConfig(**{"env": env, env: env_config, **fields})
+
+    return {
+        "cpu-small": config(**cpu_small),
+        "tiny": config(**tiny),
+        "paper": config(num_envs=256, batch_size=big_batch, buffer_capacity=1024 if image else 4096,
+                        explore_epsilon=0.0, optim=OptimConfig(critic_lr=3e-4, actor_lr=3e-4)),
+        "gpu": config(num_envs=2048, steps_per_update=4, batch_size=big_batch, buffer_capacity=256 if image else 1024,
+                      updates_per_chunk=200, explore_epsilon=0.0, optim=OptimConfig(critic_lr=3e-4, actor_lr=3e-4)),
     }
+
+
+_TINY_VECTOR = dict(num_envs=16, updates_per_chunk=50, batch_size=64, buffer_capacity=512, network=_TINY_NETS,
+                    goal_batch_size=16, goal_traj_len=8, explore_epsilon=0.0, eval_deterministic=True,
+                    optim=OptimConfig(critic_lr=3e-4, actor_lr=3e-4))
+
+PRESETS: dict[str, dict[str, CRLConfig]] = {
+    "gridworld": _presets("gridworld", GridWorldConfig(), cpu_small={}, image=False, tiny=dict(
+        _TINY_VECTOR, gridworld=GridWorldConfig(layout="one_room", episode_length=10))),
+    "maze": _presets("maze", MazeConfig(), image=True, cpu_small=dict(
+        num_envs=16, batch_size=128, buffer_capacity=512, updates_per_chunk=20, goal_batch_size=32,
+        goal_traj_len=16), tiny=dict(
+        maze=MazeConfig(size=7, num_rooms=1, episode_length=20), num_envs=8,
+        batch_size=32, buffer_capacity=64, updates_per_chunk=5, goal_batch_size=8, goal_traj_len=8,
+        network=_TINY_NETS, max_seq_len=4)),
+    "fetchpush": _presets("fetchpush", FetchPushConfig(), image=True, cpu_small=dict(
+        num_envs=16, steps_per_update=4, batch_size=128, buffer_capacity=256, updates_per_chunk=20,
+        goal_batch_size=32, goal_traj_len=16), tiny=dict(
+        fetchpush=FetchPushConfig(obs_type="state"), num_envs=8, steps_per_update=4, batch_size=32,
+        buffer_capacity=128, updates_per_chunk=5, goal_batch_size=8, goal_traj_len=8, network=_TINY_NETS,
+        max_seq_len=4)),
 }
-"""``PRESETS[env][name]``: ``default`` (fits this 2-core CPU), ``tiny`` (tests), ``paper`` (a GPU preset)."""
+"""``PRESETS[env][name]``: ``cpu-small`` (the default: fits this 2-core CPU; the demo's), ``tiny`` (tests),
+``paper`` (A.3-A.4 sizes) and ``gpu`` (thousands of batched envs). The run budgets are in ``PRESET_BUDGETS``."""
+
+PRESET_BUDGETS: dict[str, dict[str, float]] = {
+    "cpu-small": {"total_env_steps": 20_000_000, "max_wall_s": 600.0},
+    "tiny": {"total_env_steps": 20_000, "max_wall_s": 60.0},
+    "paper": {"total_env_steps": 1_000_000, "max_wall_s": 0.0},
+    "gpu": {"total_env_steps": 50_000_000, "max_wall_s": 0.0},
+}
+"""Run length per preset name (``TrainArgs.total_env_steps`` / ``max_wall_s``; 0 s: no wall-clock limit)."""

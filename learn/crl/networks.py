@@ -1,8 +1,9 @@
 """CRL networks: the contrastive critic ``phi(s, a)``, ``psi(g)`` and the goal-conditioned actor (paper A.3).
 
-Vector observations go into the MLPs as they are; image observations (rank 3) first through the Nature CNN
-(``learn/nets.py``). Discrete actions enter ``phi`` one-hot; the discrete actor outputs categorical logits, the
-continuous one the mean and log-std of a tanh-squashed Gaussian.
+Vector observations go into the MLPs as they are; image observations (rank 3) first through one Nature CNN
+(``learn/nets.py``) whose features all three share (trained by the critic's loss only). Discrete actions enter
+``phi`` one-hot; the discrete actor outputs categorical logits, the continuous one the mean and log-std of a
+tanh-squashed Gaussian.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ from learn.nets import MLP, NatureCNN
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
-class _Features(nn.Module):
-    """Observation features: identity for vectors, Nature CNN for images (``obs_rank`` 3)."""
+class ObsFeatures(nn.Module):
+    """Observation features shared by ``phi``, the actor and (observational image goals) ``psi``: the identity
+    for vectors, the Nature CNN for images (``obs_rank`` 3), so that a batch's CNN runs once per observation."""
 
     obs_rank: int
     image_features: int
@@ -32,44 +34,38 @@ class _Features(nn.Module):
 
 
 class StateActionEncoder(nn.Module):
-    """``phi(s, a)``: ``f32[..., *obs]``, action (one-hot or vector) ``f32[..., A]`` -> ``f32[..., K]``."""
+    """``phi(s, a)``: observation features ``f32[..., F]``, action (one-hot or vector) ``f32[..., A]`` ->
+    ``f32[..., K]``."""
 
     config: NetworkConfig
-    obs_rank: int = 1
 
     @nn.compact
-    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
-        x = _Features(self.obs_rank, self.config.image_features)(obs)
-        x = jnp.concatenate([x, action.astype(jnp.float32)], axis=-1)
+    def __call__(self, features: jax.Array, action: jax.Array) -> jax.Array:
+        x = jnp.concatenate([features, action.astype(jnp.float32)], axis=-1)
         return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim,))(x)
 
 
 class GoalEncoder(nn.Module):
-    """``psi(g)``: goals ``f32[..., G]`` (or observations, for observational image goals) -> ``f32[..., K]``."""
+    """``psi(g)``: goal features ``f32[..., G]`` (latent goals, or observation features) -> ``f32[..., K]``."""
 
     config: NetworkConfig
-    goal_rank: int = 1
 
     @nn.compact
     def __call__(self, goal: jax.Array) -> jax.Array:
-        x = _Features(self.goal_rank, self.config.image_features)(goal)
-        return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim,))(x)
+        return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim,))(goal)
 
 
 class Actor(nn.Module):
-    """``pi(a | s, g)``: categorical logits ``f32[..., n]`` or Gaussian ``(mean, log_std)`` ``f32[..., A]`` each."""
+    """``pi(a | s, g)`` of observation and goal features: categorical logits ``f32[..., n]`` or Gaussian
+    ``(mean, log_std)`` ``f32[..., A]`` each."""
 
     config: NetworkConfig
     num_outputs: int
     discrete: bool
-    obs_rank: int = 1
-    goal_rank: int = 1
 
     @nn.compact
-    def __call__(self, obs: jax.Array, goal: jax.Array):
-        s = _Features(self.obs_rank, self.config.image_features)(obs)
-        g = _Features(self.goal_rank, self.config.image_features)(goal)
-        x = jnp.concatenate([s, g], axis=-1)
+    def __call__(self, features: jax.Array, goal: jax.Array):
+        x = jnp.concatenate([features, goal], axis=-1)
         width = self.num_outputs if self.discrete else 2 * self.num_outputs
         out = MLP(tuple(self.config.actor_hidden) + (width,))(x)
         if self.discrete:
