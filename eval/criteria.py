@@ -48,11 +48,17 @@ def episode_criteria(rewards: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def mean_interval(values: np.ndarray, z: float = 1.96) -> list[float]:
-    """``[mean, low, high]``: the mean and its normal-approximation 95% interval."""
+def mean_interval(values: np.ndarray, level: float = 0.95) -> list[float]:
+    """``[mean, low, high]``: the mean and its Student-t interval at ``level`` (with 3 seeds the t quantile is
+    4.30, not the normal 1.96: a normal interval would be far too narrow)."""
+    from scipy import stats
+
     values = np.asarray(values, np.float64)
     mean = float(values.mean())
-    half = float(z * values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
+    n = len(values)
+    if n < 2:
+        return [mean, mean, mean]
+    half = float(stats.t.ppf(0.5 + level / 2, n - 1) * values.std(ddof=1) / np.sqrt(n))
     return [mean, mean - half, mean + half]
 
 
