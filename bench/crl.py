@@ -1,10 +1,16 @@
-"""CRL update throughput: ``python -m bench.crl [--preset cpu-small] [--batch-sizes 256 1024] [--out FILE]``.
+"""CRL update throughput: ``python -m bench.crl [--preset cpu-small] [--batch-sizes 256 1024] [--devices 1 2]
+[--out FILE]``.
 
 Times the jitted, donated ``update`` of ``learn.crl.make_train`` (each call: ``updates_per_chunk`` x [collect
 ``steps_per_update`` env steps over ``num_envs`` envs -> insert -> one SGD step]). Compiles first, then takes
 the best of ``--repeats`` timed calls. Prints SGD updates/s and env steps/s per batch size and writes JSON
 ``{"env", "preset", "rows": [{"batch_size", "num_envs", "updates_per_s", "env_steps_per_s"}, ...],
 "load_avg_1m"}`` (the 1-minute load average at the start: this CPU is shared).
+
+``--devices 1 2``: data-parallel (``learn.crl.sharding``) over that many devices, each count in a subprocess
+with ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (on a GPU host: the first N GPUs). Rows gain
+``devices`` and ``speedup`` (updates/s over the 1-device row of the same batch size, measured in the same run,
+in a fresh subprocess as well); the JSON gains ``load_avg_1m_end``.
 """
 
 from __future__ import annotations
@@ -13,17 +19,22 @@ import argparse
 import dataclasses
 import json
 import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 import jax
 
 from learn.crl import PRESETS, make_train
+from learn.crl.sharding import make_mesh
 
 
-def bench_update(config, repeats: int = 3) -> dict:
-    """Best-of-``repeats`` throughput of one ``update`` call for ``config``."""
-    init, update = make_train(config)
+def bench_update(config, repeats: int = 3, devices: int = 0) -> dict:
+    """Best-of-``repeats`` throughput of one ``update`` call for ``config`` (``devices > 0``: data-parallel over
+    that many devices; 0: the single-device program)."""
+    init, update = make_train(config, mesh=make_mesh(devices) if devices else None)
     state = init(jax.random.key(0))
     state, metrics = update(state)  # compile, and fill the buffer a little
     jax.block_until_ready(metrics)
@@ -35,6 +46,7 @@ def bench_update(config, repeats: int = 3) -> dict:
         best = min(best, time.perf_counter() - start)
     updates = config.updates_per_chunk
     return {
+        "devices": max(devices, 1),
         "batch_size": config.batch_size,
         "num_envs": config.num_envs,
         "updates_per_s": updates / best,
@@ -50,18 +62,54 @@ def main(argv=None) -> dict:
     parser.add_argument("--batch-sizes", type=int, nargs="*", default=None, help="default: the preset's")
     parser.add_argument("--updates-per-chunk", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--devices", type=int, nargs="*", default=None,
+                        help="device counts to compare, each in a subprocess with forced host devices (1 added)")
+    parser.add_argument("--child-devices", type=int, default=0, help=argparse.SUPPRESS)  # one subprocess's count
     parser.add_argument("--out", type=Path, default=Path("runs/bench/crl.json"))
     args = parser.parse_args(argv)
+    if args.devices:
+        return compare_devices(args)
     base = dataclasses.replace(PRESETS[args.env][args.preset], updates_per_chunk=args.updates_per_chunk)
     load = os.getloadavg()[0]
     rows = []
     for batch in args.batch_sizes or [base.batch_size]:
-        row = bench_update(dataclasses.replace(base, batch_size=batch), args.repeats)
+        row = bench_update(dataclasses.replace(base, batch_size=batch), args.repeats, args.child_devices)
         rows.append(row)
-        print(f"crl {args.env}/{args.preset} batch={batch:<5} envs={row['num_envs']:<4} "
+        print(f"crl {args.env}/{args.preset} devices={row['devices']} batch={batch:<5} envs={row['num_envs']:<4} "
               f"{row['updates_per_s']:>8.1f} updates/s {row['env_steps_per_s']:>12,.0f} env steps/s", flush=True)
     result = {"env": args.env, "preset": args.preset, "rows": rows, "load_avg_1m": load,
-              "device": str(jax.devices()[0])}
+              "device": str(jax.devices()[0]), "device_count": jax.device_count()}
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=1))
+    return result
+
+
+def compare_devices(args) -> dict:
+    """``--devices``: one subprocess per device count (1 first, the reference), rows with ``speedup``."""
+    counts = sorted(set(args.devices) | {1})
+    passed = ["--env", args.env, "--preset", args.preset, "--updates-per-chunk", str(args.updates_per_chunk),
+              "--repeats", str(args.repeats), "--batch-sizes", *map(str, args.batch_sizes or [])]
+    cpu = jax.default_backend() == "cpu"
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "force_host_platform_device_count" not in f)
+    load = os.getloadavg()[0]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in counts:
+            out = Path(tmp) / f"devices_{n}.json"
+            forced = f"{flags} --xla_force_host_platform_device_count={n}" if cpu else flags
+            cmd = [sys.executable, "-m", "bench.crl", *passed, "--child-devices", str(n), "--out", str(out)]
+            subprocess.run(cmd, check=True, env={**os.environ, "XLA_FLAGS": forced.strip()})
+            rows += json.loads(out.read_text())["rows"]
+    ref = {r["batch_size"]: r["updates_per_s"] for r in rows if r["devices"] == 1}
+    for r in rows:
+        r["speedup"] = r["updates_per_s"] / ref[r["batch_size"]]
+    print(f"{'devices':>7} {'batch':>6} {'updates/s':>10} {'env steps/s':>12} {'vs 1 device':>12}")
+    for r in rows:
+        print(f"{r['devices']:>7} {r['batch_size']:>6} {r['updates_per_s']:>10.1f} {r['env_steps_per_s']:>12,.0f} "
+              f"{r['speedup']:>11.2f}x")
+    result = {"env": args.env, "preset": args.preset, "rows": rows, "load_avg_1m": load,
+              "load_avg_1m_end": os.getloadavg()[0], "backend": jax.default_backend()}
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=1))

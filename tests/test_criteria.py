@@ -26,7 +26,8 @@ def test_criteria_on_hand_made_traces():
 def test_interval_and_normalisation():
     mean, low, high = mean_interval([1.0, 2.0, 3.0])
     # std 1 over 3 seeds: half-width t(0.975, 2) / sqrt(3) = 4.303 / 1.732
-    assert mean == 2.0 and np.isclose(high - mean, 4.3027 / np.sqrt(3), atol=1e-3) and np.isclose(mean - low, high - mean)
+    assert mean == 2.0 and np.isclose(high - mean, 4.3027 / np.sqrt(3), atol=1e-3)
+    assert np.isclose(mean - low, high - mean)
     assert mean_interval([4.0]) == [4.0, 4.0, 4.0]
     table = {"a": dict.fromkeys(CRITERIA, 0.2), "b": dict.fromkeys(CRITERIA, 0.6)}
     norm = normalise(table)

@@ -221,6 +221,63 @@ def test_goal_space_trains_jointly(mode):
     assert 0.0 <= float(success) <= 1.0
 
 
+def test_goal_statistics_standardise_latent_goals():
+    from learn.crl.losses import GoalStats
+
+    key = jax.random.key(0)
+    stats = GoalStats(mean=jnp.zeros(3), sq=jnp.ones(3), count=jnp.zeros(()))
+    scale, offset = jnp.array([0.5, 2.0, 10.0]), jnp.array([4.0, -3.0, 50.0])
+    for i in range(300):  # exact running mean over the first 1 / rate batches, then an EMA
+        stats = stats.update(offset + scale * jax.random.normal(jax.random.fold_in(key, i), (256, 3)), 0.01)
+    z = stats.normalise(offset + scale * jax.random.normal(jax.random.key(1), (4096, 3)))
+    np.testing.assert_allclose(np.asarray(z.mean(0)), 0.0, atol=0.05)
+    np.testing.assert_allclose(np.asarray(z.std(0)), 1.0, atol=0.05)
+
+
+def test_fixed_goal_space_stays_fixed_and_its_goals_are_standardised():
+    cfg = dataclasses.replace(TINY, goals="latent_sequence", updates_per_chunk=10, max_seq_len=4,
+                              train_goal_space=False)
+    space = MeanLinearGoals()
+    init, update = make_train(cfg, space)
+    state = init(jax.random.key(0))
+    before = np.asarray(state.goal_params["w"])
+    for _ in range(3):
+        state, metrics = update(state)
+    assert "goal_loss" not in metrics
+    np.testing.assert_array_equal(before, np.asarray(state.goal_params["w"]))
+    # The running statistics match the goals of the buffer's reached observations.
+    goals = space.encode(state.goal_params, state.buffer.next_obs.reshape(-1, 1, 32), jnp.ones((1, 1), bool))
+    np.testing.assert_allclose(np.asarray(state.params.goal_stats.mean), np.asarray(goals.mean(0)), atol=0.15)
+
+
+@pytest.mark.parametrize("env, goals", [("maze", "observational"), ("fetchpush", "latent_sequence")])
+def test_crl_runs_on_image_and_continuous_envs(env, goals):
+    """The maze: images through one shared CNN, discrete actions; FetchPush (state): continuous actions with the
+    SAC temperature, and latent goals of a small lattice trained jointly."""
+    from learn.energy import GoalModelConfig, make_goal_space
+
+    cfg = dataclasses.replace(PRESETS[env]["tiny"], goals=goals)
+    space = None
+    if goals != "observational":
+        obs_shape = (25,)  # FetchPush's state layout
+        space = make_goal_space(GoalModelConfig(obs_features=32, hidden=32, lattice_dim=16, batch_size=32), obs_shape)
+    init, update = make_train(cfg, space)
+    state = init(jax.random.key(0))
+    for _ in range(2):
+        state, metrics = update(state)
+    assert all(np.isfinite(float(v)) for v in metrics.values()), metrics
+    encoder = jax.tree_util.tree_leaves_with_path(state.params.encoder)
+    if env == "maze":  # one CNN, in the shared encoder only (phi, psi and the actor have dense layers alone)
+        assert any("Conv" in jax.tree_util.keystr(p) for p, _ in encoder)
+        for group in (state.params.sa, state.params.goal, state.params.actor):
+            assert not any("Conv" in jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_leaves_with_path(group))
+        assert state.buffer.obs.dtype == jnp.uint8
+    else:
+        assert not encoder and float(metrics["alpha"]) != 1.0 and "goal_loss" in metrics
+    success = make_evaluate(cfg, space, num_episodes=8)(state.params, state.goal_params, jax.random.key(1))
+    assert 0.0 <= float(success) <= 1.0
+
+
 def test_config_checks():
     with pytest.raises(ValueError, match="goals"):
         CRLConfig(goals="abstract")

@@ -24,6 +24,7 @@ from flax import struct
 import envs
 from envs.core import DiscreteActions
 from learn.crl import buffer as rb
+from learn.crl import sharding as shd
 from learn.crl.config import CRLConfig
 from learn.crl.losses import (
     CRLParams,
@@ -104,11 +105,14 @@ def make_agent(config: CRLConfig, goal_space: GoalSpace | None = None):
 
 
 def make_train(
-    config: CRLConfig, goal_space: GoalSpace | None = None, goal_params=None
+    config: CRLConfig, goal_space: GoalSpace | None = None, goal_params=None, mesh: jax.sharding.Mesh | None = None
 ) -> tuple[Callable[[jax.Array], TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
     """``init(key) -> TrainState`` and the jitted, state-donating ``update(state) -> (state, metrics)``.
 
     ``goal_params``: start the goal space from these (e.g. pretrained on diverse data) instead of a fresh init.
+
+    ``mesh``: data-parallel over its ``"data"`` axis (``learn.crl.sharding``: envs, buffer and SGD batch split,
+    parameters replicated, env steps under ``shard_map``); ``None`` or one device: the single-device program.
 
     ``metrics`` are means over the chunk's SGD steps, plus ``episodes`` / ``successes`` (training episodes
     that ended / reached their goal during the chunk) and the counters ``updates`` and ``env_steps``.
@@ -125,6 +129,14 @@ def make_train(
     tx_actor = _adam(opt.actor_lr, opt.max_grad_norm)
     tx_alpha = optax.adam(opt.alpha_lr)
     tx_goal = _adam(opt.goal_lr, opt.max_grad_norm)
+    dp = shd.DataParallel(mesh)
+    env_step = env.step
+    if dp.mesh is not None:  # each device steps its own envs (Warp kernels cannot be split by GSPMD)
+        shd.check_divisible(dp.mesh, num_envs=num_envs, batch_size=config.batch_size)
+        if goal_space is not None and config.train_goal_space:
+            shd.check_divisible(dp.mesh, goal_batch_size=config.goal_batch_size)
+        local = config.env_kwargs | ({"shard": False} if config.env == "fetchpush" else {})  # no nested mesh
+        env_step = shd.shard_envs(envs.make(config.env, num_envs=num_envs // dp.size, **local).step, dp.mesh)
 
     def init(key: jax.Array) -> TrainState:
         k_env, k_goal, k_params, k_state = jax.random.split(key, 4)
@@ -166,7 +178,7 @@ def make_train(
                 else:
                     action = jnp.where(explore[:, None], rand, action)
                     stored = jnp.where(explore[:, None], unscale_action(spec.actions, rand), stored)
-            nxt = env.step(env_state, action)
+            nxt = env_step(env_state, action)
             done = nxt.terminated | nxt.truncated  # bool[E]
             ids = env.observation_ids(nxt, final=True) if has_ids else episode_id  # int32[E]
             out = (env_state.obs, stored, nxt.final_obs, episode_id, done, nxt.terminated, ids)
@@ -175,14 +187,14 @@ def make_train(
         keys = jax.random.split(key, config.steps_per_update)
         (env_state, episode_id), out = jax.lax.scan(step, (state.env_state, state.episode_id), keys)
         obs, stored, next_obs, episode, done, terminated, ids = out  # leading [T, E]
-        buffer = rb.insert(state.buffer, obs, stored, next_obs, episode, ids if has_ids else None)
+        buffer = dp.columns(rb.insert(state.buffer, obs, stored, next_obs, episode, ids if has_ids else None))
         stats = {"episodes": jnp.sum(done), "successes": jnp.sum(terminated)}
         return state.replace(env_state=env_state, episode_id=episode_id, buffer=buffer), stats
 
     def sgd_step(state: TrainState, key: jax.Array):
         k_batch, k_actor, k_goal, k_traj = jax.random.split(key, 4)
-        batch = rb.sample_batch(state.buffer, k_batch, config.batch_size, horizon, config.loss.discount,
-                                max_seq, seq_fraction)
+        batch = dp.rows(rb.sample_batch(state.buffer, k_batch, config.batch_size, horizon, config.loss.discount,
+                                        max_seq, seq_fraction))  # the global batch, split over devices
         params = state.params
         goal = jax.lax.stop_gradient(goals.sequence(state.goal_params, batch.goal_obs, batch.goal_mask))
         if nets.goal_norm:  # the statistics first, so that this batch is standardised by them as well
@@ -220,8 +232,8 @@ def make_train(
 
         goal_params, opt_goal = state.goal_params, state.opt_goal
         if goal_space is not None and config.train_goal_space:
-            traj, traj_ids = rb.sample_trajectories(state.buffer, k_traj, config.goal_batch_size,
-                                                    config.goal_traj_len)
+            traj, traj_ids = dp.rows(rb.sample_trajectories(state.buffer, k_traj, config.goal_batch_size,
+                                                            config.goal_traj_len))
 
             def g_loss(gp):  # exact subset labels from the observations' identities where the env has them
                 return goal_space.loss(gp, traj, k_goal, state.env_steps, traj_ids if has_ids else None)
@@ -253,7 +265,24 @@ def make_train(
 
     # init is jitted so that no two leaves share a buffer (the env's reset aliases obs and final_obs), which
     # donation would refuse.
-    return jax.jit(init), jax.jit(update, donate_argnums=0)
+    if dp.mesh is None:
+        return jax.jit(init), jax.jit(update, donate_argnums=0)
+    # Sharded: the state keeps one placement in and out. init's reset is plain GSPMD: its Warp calls (once per
+    # run) get the whole batch on every device, which then keeps its own envs.
+    placed = state_shardings(dp.mesh, jax.eval_shape(init, jax.random.key(0)))
+    metrics = jax.sharding.NamedSharding(dp.mesh, jax.sharding.PartitionSpec())  # replicated scalars
+    return (jax.jit(init, out_shardings=placed),
+            jax.jit(update, donate_argnums=0, in_shardings=(placed,), out_shardings=(placed, metrics)))
+
+
+def state_shardings(mesh: jax.sharding.Mesh, like: TrainState) -> TrainState:
+    """A ``NamedSharding`` per leaf of a train state (arrays or ``ShapeDtypeStruct``): env state and episode ids
+    split along axis 0, the buffer's ``[C, E, ...]`` arrays along axis 1 (envs), everything else replicated."""
+    return shd.replicated(mesh, like).replace(
+        env_state=shd.split(mesh, like.env_state),
+        episode_id=shd.split(mesh, like.episode_id),
+        buffer=shd.split(mesh, like.buffer, axis=1),
+    )
 
 
 def make_evaluate(config: CRLConfig, goal_space: GoalSpace | None = None, num_episodes: int = 256):

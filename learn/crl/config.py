@@ -234,7 +234,9 @@ _TINY_VECTOR = dict(num_envs=16, updates_per_chunk=50, batch_size=64, buffer_cap
                     optim=OptimConfig(critic_lr=3e-4, actor_lr=3e-4))
 
 PRESETS: dict[str, dict[str, CRLConfig]] = {
-    "gridworld": _presets("gridworld", GridWorldConfig(), cpu_small={}, image=False, tiny=dict(
+    # cpu-small collects 4 steps per env per update: learning here is bound by SGD steps (success per update is
+    # the same with 16), and 4 leaves more of the 2 cores to them (16k updates in 240 s instead of 12k).
+    "gridworld": _presets("gridworld", GridWorldConfig(), cpu_small=dict(steps_per_update=4), image=False, tiny=dict(
         _TINY_VECTOR, gridworld=GridWorldConfig(layout="one_room", episode_length=10))),
     "maze": _presets("maze", MazeConfig(), image=True, cpu_small=dict(
         num_envs=16, batch_size=128, buffer_capacity=512, updates_per_chunk=20, goal_batch_size=32,

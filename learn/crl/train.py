@@ -26,6 +26,7 @@ import hashlib
 import json
 import sys
 import time
+import typing
 from pathlib import Path
 from typing import Annotated
 
@@ -39,6 +40,7 @@ from tensorboardX import SummaryWriter
 
 from learn.crl.agent import TrainState, make_evaluate, make_train, random_success
 from learn.crl.config import PRESET_BUDGETS, PRESETS, CRLConfig
+from learn.crl.sharding import make_mesh
 from learn.goal_space import GoalSpace
 
 
@@ -62,6 +64,13 @@ class TrainArgs:
     """Checkpoint every this many chunks (and at the end)."""
     resume: bool = False
     """Continue from the latest checkpoint in ``out`` (and its ``pretrain.json``)."""
+    goal_model: Path | None = None
+    """Latent goals: the folder of a goal model trained by ``python -m learn.energy.train`` (its
+    ``goal_config.json`` and ``checkpoint``), the goal space to start from; without it a fresh default
+    (lattice) goal space is made. It trains on with the agent unless ``--no-train-goal-space``."""
+    devices: int = 0
+    """Data-parallel over this many devices (``learn.crl.sharding``; 0: all that jax sees, e.g. 2 with
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=2``; 1: the single-device program)."""
 
     def __post_init__(self):
         for name in ("total_env_steps", "eval_every", "eval_episodes", "ckpt_every"):
@@ -199,15 +208,91 @@ def restore_checkpoint(manager: ocp.CheckpointManager, step: int, like: TrainSta
     return state, meta
 
 
+def dataclass_from_record(cls, record: dict):
+    """Rebuild a (nested) config dataclass from its ``dataclasses.asdict`` JSON record (lists become tuples)."""
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in record:
+            continue
+        value, kind = record[f.name], typing.get_origin(hints[f.name]) or hints[f.name]
+        if kind is typing.Annotated:
+            kind = typing.get_args(hints[f.name])[0]
+        if dataclasses.is_dataclass(kind) and isinstance(value, dict):
+            value = dataclass_from_record(kind, value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def load_goal_model(folder: Path, obs_shape: tuple[int, ...]):
+    """``(space, params)`` of a goal model saved by ``python -m learn.energy.train`` in ``folder``."""
+    from learn.energy import GoalModelConfig, make_goal_space
+    from learn.energy.train import load_params
+
+    folder = Path(folder)
+    if not (folder / "goal_config.json").is_file() or not (folder / "checkpoint").exists():
+        raise ValueError(f"{folder} holds no goal model (goal_config.json and checkpoint/ from learn.energy.train)")
+    config = dataclass_from_record(GoalModelConfig, json.loads((folder / "goal_config.json").read_text()))
+    space = make_goal_space(config, obs_shape)
+    return space, load_params(folder / "checkpoint", space.init(jax.random.key(0)))
+
+
+def make_goal_space_for(args: TrainArgs):
+    """The run's goal space and its starting parameters: ``(None, None)`` for observational goals, the
+    ``--goal-model`` one, or a fresh default lattice (parameters ``None``: ``init`` draws them)."""
+    cfg = args.crl
+    if cfg.goals == "observational":
+        if args.goal_model is not None:
+            raise ValueError('--goal-model needs latent goals (--goals latent_single or latent_sequence)')
+        return None, None
+    from learn.crl.agent import make_env
+    from learn.energy import GoalModelConfig, make_goal_space
+
+    obs_shape = make_env(cfg, 1).spec.obs_shape
+    if args.goal_model is not None:
+        return load_goal_model(args.goal_model, obs_shape)
+    return make_goal_space(GoalModelConfig(), obs_shape), None
+
+
+def load_run(out: Path, step: int | None = None):
+    """``(config, goal_space, state)`` of a run written by :func:`train` in ``out`` (its latest checkpoint, or
+    ``step``), e.g. to evaluate a pretrained agent on novel rewards."""
+    from learn.energy import GoalModelConfig, make_goal_space
+
+    out = Path(out).resolve()
+    if not (out / "config.json").is_file():
+        raise ValueError(f"{out} holds no CRL run (no config.json)")
+    cfg = dataclass_from_record(CRLConfig, json.loads((out / "config.json").read_text()))
+    goal_space = None
+    if (out / "goal_config.json").is_file():
+        from learn.crl.agent import make_env
+
+        gcfg = dataclass_from_record(GoalModelConfig, json.loads((out / "goal_config.json").read_text()))
+        goal_space = make_goal_space(gcfg, make_env(cfg, 1).spec.obs_shape)
+    init, _ = make_train(cfg, goal_space)
+    manager = ocp.CheckpointManager(out / "ckpt", options=ocp.CheckpointManagerOptions(read_only=True))
+    try:
+        step = manager.latest_step() if step is None else step
+        if step is None:
+            raise ValueError(f"{out / 'ckpt'} holds no checkpoint")
+        state, _ = restore_checkpoint(manager, step, jax.eval_shape(init, jax.random.key(cfg.seed)), cfg)
+    finally:
+        manager.close()
+    return cfg, goal_space, state
+
+
 def train(
     args: TrainArgs, goal_space: GoalSpace | None = None, verbose: bool = True, goal_params=None
 ) -> tuple[list[dict], TrainState]:
     """Run pretraining as configured; returns the success curve (also written to ``out/pretrain.json``) and the
-    final train state (parameters of the agent and the goal space)."""
+    final train state (parameters of the agent and the goal space). ``goal_space`` / ``goal_params``: for latent
+    goals (see :func:`make_goal_space_for`)."""
     cfg = args.crl
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
-    init, update = make_train(cfg, goal_space, goal_params)
+    init, update = make_train(cfg, goal_space, goal_params, mesh=make_mesh(args.devices))
     evaluate = make_evaluate(cfg, goal_space, args.eval_episodes)
     key = jax.random.key(cfg.seed)
     manager = ocp.CheckpointManager(
@@ -233,6 +318,8 @@ def train(
         manager.close()
         raise
     (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1, default=str))
+    if goal_space is not None and hasattr(goal_space, "config"):
+        (out / "goal_config.json").write_text(json.dumps(dataclasses.asdict(goal_space.config), indent=1))
     writer = SummaryWriter(str(out / "tb"))
     # The evaluation key of chunk c is fold_in(eval_root, c): a resumed run evaluates as the uninterrupted one.
     eval_root = jax.random.key(cfg.seed + 1)
@@ -300,7 +387,9 @@ def parse(argv: list[str] | None = None) -> TrainArgs:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     """CLI entry point."""
-    return train(parse(argv))[0]
+    args = parse(argv)
+    goal_space, goal_params = make_goal_space_for(args)
+    return train(args, goal_space, goal_params=goal_params)[0]
 
 
 if __name__ == "__main__":
