@@ -263,6 +263,30 @@ def make_train(
         out |= {"updates": state.updates, "env_steps": state.env_steps}
         return state, out
 
+    if not scan_chunk(config, spec):
+        # Convolutions inside lax.scan run ~30x slower on XLA's CPU backend (jax 0.10.2, DESIGN.md): for image
+        # observations the chunk is a Python loop over one jitted, donated step instead (same keys, same result).
+        if dp.mesh is not None:
+            raise ValueError("scan_updates=False (image observations) runs on one device; pass scan_updates=True "
+                             "to shard it")
+        step_jit = jax.jit(lambda state: one(state, None), donate_argnums=0)
+
+        @jax.jit
+        def summarise(metrics, stats, state):
+            out = {k: jnp.mean(jnp.stack(v)) for k, v in metrics.items()}
+            out |= {k: jnp.sum(jnp.stack(v)) for k, v in stats.items()}
+            return out | {"updates": state.updates, "env_steps": state.env_steps}
+
+        def update_loop(state: TrainState) -> tuple[TrainState, dict]:
+            metrics, stats = [], []
+            for _ in range(config.updates_per_chunk):
+                state, (m, st) = step_jit(state)
+                metrics.append(m)
+                stats.append(st)
+            stack = lambda rows: {k: [r[k] for r in rows] for k in rows[0]}
+            return state, summarise(stack(metrics), stack(stats), state)
+
+        return jax.jit(init), update_loop
     # init is jitted so that no two leaves share a buffer (the env's reset aliases obs and final_obs), which
     # donation would refuse.
     if dp.mesh is None:
@@ -273,6 +297,14 @@ def make_train(
     metrics = jax.sharding.NamedSharding(dp.mesh, jax.sharding.PartitionSpec())  # replicated scalars
     return (jax.jit(init, out_shardings=placed),
             jax.jit(update, donate_argnums=0, in_shardings=(placed,), out_shardings=(placed, metrics)))
+
+
+def scan_chunk(config: CRLConfig, spec) -> bool:
+    """Whether ``update`` scans its chunk in one jit (``config.scan_updates``; by default all but image
+    observations, whose convolutions are slow inside ``lax.scan`` on the CPU)."""
+    if config.scan_updates is not None:
+        return config.scan_updates
+    return len(spec.obs_shape) != 3 or jax.default_backend() != "cpu"
 
 
 def state_shardings(mesh: jax.sharding.Mesh, like: TrainState) -> TrainState:

@@ -127,6 +127,9 @@ class CRLConfig:
     A.4: 16)."""
     updates_per_chunk: int = 100
     """SGD steps in one call of the jitted ``update`` (its ``lax.scan`` length)."""
+    scan_updates: bool | None = None
+    """Scan the chunk inside one jit (``True``) or loop over one jitted step in Python (``False``); ``None``:
+    scan, except for image observations on the CPU (XLA's CPU convolutions are ~30x slower inside a scan)."""
     batch_size: int = 256
     """Transitions per SGD step; the critic's logits are ``batch_size x batch_size``."""
     buffer_capacity: int = 4096

@@ -1,0 +1,139 @@
+"""The goal model on the maze: observation ids, random-action diverse data, training config, a tiny learning
+run of the lattice space on maze images with its diagnostics."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from envs.gridworld_warp import GridWorldConfig
+from envs.maze_raster import MazeConfig
+from learn.energy import GoalModelConfig, PairConfig
+from learn.energy.data import collect_trajectories, data_env_kwargs
+from learn.energy.diagnostics import heldout_pair_metrics, run_diagnostics
+from learn.energy.train import DEFAULTS, TrainConfig, make_data, make_env, parse, train
+
+TINY_MAZE = MazeConfig(image_size=40)
+"""The default 9x9 maze (three rooms) at 40x40 pixels: the smallest size the Nature CNN takes is 36."""
+
+
+# ------------------------------------------------------------------------------------------- observation ids
+@pytest.fixture(scope="module")
+def maze():
+    return envs.make("maze", num_envs=4, image_size=40)
+
+
+def test_observation_ids_bin_pose(maze):
+    """Same pose, same id; another sub-cell or another heading bin, another id; ``final`` reads the final pose."""
+    assert maze.num_heading_bins == 12  # 2 turn steps of pi / 12 per bin
+    state = maze.reset(jax.random.key(0))
+    pos = jnp.array([[1.3, 1.3], [1.3, 1.3], [1.3, 1.7], [2.3, 1.3]], jnp.float32)  # (x, y)
+    heading = jnp.array([0.1, 0.1 + 2 * math.pi, 0.1, 0.1], jnp.float32)
+    state = state.replace(pos=pos, heading=heading, final_pos=pos[::-1], final_heading=heading + 0.6)
+    ids = np.asarray(maze.observation_ids(state))
+    assert ids[0] == ids[1], "a heading and the same heading + 2 pi are one pose"
+    assert len({ids[0], ids[2], ids[3]}) == 3, "half a cell down and a cell right are other sub-cells"
+    # x = 1.3 -> sub-column 2, y = 1.3 -> sub-row 2; W = 9 cells -> 18 sub-columns; heading 0.1 -> bin 0.
+    assert ids[0] == (2 * 18 + 2) * 12 + 0
+    turned = np.asarray(maze.pose_ids(pos[:1], jnp.array([0.1 + math.pi / 6])))  # one bin further (30 degrees)
+    assert turned[0] == ids[0] + 1
+    final = np.asarray(maze.observation_ids(state, final=True))
+    np.testing.assert_array_equal(final, np.asarray(maze.pose_ids(pos[::-1], heading + 0.6)))
+    assert final[3] == ids[0] + 1  # 0.1 + 0.6 rad is in bin 1
+
+
+def test_id_poses_cover_every_id_once(maze):
+    pos, heading, ids = maze.id_poses()
+    assert len(ids) == len(maze.layout.free_cells) * 4 * 12 == len(np.unique(ids))
+    np.testing.assert_array_equal(np.asarray(maze.pose_ids(jnp.asarray(pos), jnp.asarray(heading))), ids)
+    assert ids.min() >= 0 and ids.max() < maze.num_observation_ids
+    assert float(maze.clearance(jnp.asarray(pos)).min()) >= maze.config.agent_radius, "poses in the free region"
+
+
+# ---------------------------------------------------------------------------------------------- diverse data
+def test_collect_trajectories_never_cross_an_episode_end():
+    """Short episodes and goal termination are overridden; consecutive ids are neighbours in (sub-row,
+    sub-column, heading bin), as one action moves at most 0.25 cells and turns 15 degrees (a reset would jump)."""
+    kwargs = dict(image_size=40, episode_length=5)
+    assert data_env_kwargs("maze", kwargs, 16) == dict(image_size=40, episode_length=16, terminate_at_goal=False)
+    obs, ids = collect_trajectories("maze", kwargs, jax.random.key(0), num=10, length=16, max_envs=4)
+    assert obs.shape == (10, 16, 40, 40, 3) and obs.dtype == jnp.uint8 and ids.shape == (10, 16)
+    ids = np.asarray(ids)
+    env = envs.make("maze", num_envs=1, image_size=40)
+    bins, sub_w = env.num_heading_bins, env.width * env.ID_CELL_SPLIT
+    cell, turn = ids // bins, ids % bins
+    d_row, d_col = np.abs(np.diff(cell // sub_w, axis=1)), np.abs(np.diff(cell % sub_w, axis=1))
+    d_turn = np.abs((np.diff(turn, axis=1) + bins // 2) % bins - bins // 2)
+    assert d_row.max() <= 1 and d_col.max() <= 1 and d_turn.max() <= 1
+    assert len(np.unique(ids)) > 40, "random starts: the trajectories cover many ids"
+    same = np.flatnonzero(np.diff(ids, axis=1).reshape(-1) == 0)  # no-op steps and small moves
+    assert len(same) > 0
+
+
+# -------------------------------------------------------------------------------------------------- config
+def test_train_config_envs_and_shortcuts():
+    assert TrainConfig(max_range=3.0).env_kwargs["max_range"] == 3.0
+    assert TrainConfig(gridworld=GridWorldConfig(max_range=3.0), max_range=3.0).env_kwargs["max_range"] == 3.0
+    assert TrainConfig(env="maze", maze=TINY_MAZE).env_kwargs["image_size"] == 40
+    with pytest.raises(ValueError, match="GridWorld-only"):
+        TrainConfig(env="maze", max_range=3.0)
+    with pytest.raises(ValueError, match="contradicts"):
+        TrainConfig(max_range=3.0, gridworld=GridWorldConfig(max_range=5.0))
+    with pytest.raises(ValueError, match="layout"):
+        TrainConfig(layout="no_such_layout")
+    with pytest.raises(ValueError, match="env"):
+        TrainConfig(env="fetchpush")
+    config = parse(["--env", "maze", "--maze.size", "11", "--updates", "20", "--chunk", "10"])
+    assert (config.env, config.maze.size, config.updates) == ("maze", 11, 20)
+    assert config.num_trajectories == DEFAULTS["maze"].num_trajectories == 1000
+    assert parse(["--max-range", "3"]).env_kwargs["max_range"] == 3.0
+
+
+# ------------------------------------------------------------------------------------------ a learning run
+SMALL_GOAL = GoalModelConfig(obs_features=64, hidden=64, lattice_dim=64, batch_size=128, learning_rate=1e-3,
+                             pairs=PairConfig(max_x=8, max_y=32, max_pieces=6))  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def maze_run(tmp_path_factory):
+    config = TrainConfig(env="maze", maze=TINY_MAZE, goal=SMALL_GOAL, num_trajectories=64, heldout_trajectories=16,
+                         trajectory_length=32, trajectories_per_update=4, updates=50, chunk=50, eval_every=50,
+                         progress=False, out=tmp_path_factory.mktemp("goal_maze"))  # fmt: skip
+    space, params, history = train(config, log=lambda _: None)
+    _, held = make_data(make_env(config), config, jax.random.key(1))  # other held-out trajectories
+    return config, space, params, history, held
+
+
+def test_lattice_learns_on_maze_images(maze_run):
+    """Seed 0, 50 updates: held-out accuracy 0.85 (negatives 0.69) against 0.54 (negatives 0.00) untrained."""
+    config, space, params, history, (held_obs, held_ids) = maze_run
+    held = history[-1]["diagnostics"]["heldout_pairs"]
+    assert held["acc"] >= 0.8 and held["acc_neg"] >= 0.6, held
+    assert held["acc_cross"] >= 0.75 and held["acc_single"] >= 0.7, held
+    before = heldout_pair_metrics(space, space.init(jax.random.key(3)), space.sampler, jax.random.key(5), held_obs,
+                                  held_ids)  # fmt: skip
+    after = heldout_pair_metrics(space, params, space.sampler, jax.random.key(5), held_obs, held_ids)
+    assert before["acc"] < 0.6 and before["acc_neg"] < 0.2, before
+    assert after["acc"] > before["acc"] + 0.2, (before, after)
+
+
+def test_maze_diagnostics_and_outputs(maze_run):
+    config, space, params, history, (held_obs, held_ids) = maze_run
+    diag = history[-1]["diagnostics"]
+    assert diag["num_ids"] == 40 * 4 * 12  # every id of the default maze's 40 free cells has a probe
+    assert 0.5 * diag["num_ids"] < diag["distinct_single_codes"] <= diag["num_ids"]
+    assert set(diag["bag_auc"]) == {"room_0", "room_1", "room_2", "mean"}
+    assert diag["membership_auc"] > 0.8, diag["membership_auc"]
+    summary = json.loads((config.out / "summary.json").read_text())
+    assert summary["env"] == "maze" and summary["updates"] == 50 and summary["updates_per_s"] > 0
+    assert json.loads((config.out / "diagnostics.json").read_text())["num_ids"] == diag["num_ids"]
+    # Without a probe world (an env with ids only): codes of one held-out observation per distinct id.
+    bare = run_diagnostics(space, params, space.sampler, None, held_obs, held_ids, jax.random.key(2))
+    assert bare["num_ids"] == len(np.unique(np.asarray(held_ids))) and "bag_auc" not in bare
+    assert 0 < bare["distinct_single_codes"] <= bare["num_ids"]
