@@ -19,7 +19,7 @@ from learn.crl.train import TrainArgs, train
 class CRLDemoConfig:
     """Budgets of the demo's pretraining and novel-reward runs."""
 
-    max_wall_s: float = 90.0
+    max_wall_s: float = 75.0
     """Pretraining wall time per agent."""
     ours_goals: GoalMode = "latent_sequence"
     """How our agent relabels: with single observations and with sequences encoded by the lattice."""

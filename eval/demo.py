@@ -9,7 +9,9 @@ Writes PNGs and JSON under ``--out`` (default ``runs/demo``), in ``gridworld/``:
   and ``diagnostics.json``;
 - CRL pretraining of an observational-goal agent and one on the lattice's latent goals (``crl_*/``,
   ``pretrain.json``, ``pretrain_observational.json``), then adaptation to every novel reward:
-  ``novel_rewards.{json,md}`` and the star plot ``novel_rewards_star.png``.
+  ``novel_rewards.{json,md}`` and the star plot ``novel_rewards_star.png``;
+
+and ``maze/frames.png``: the maze's goal image and first-person frames along a random trajectory.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from pathlib import Path
 
 from rich.console import Console
 
+from envs.maze_raster import save_frame_strip
 from eval.crl_demo import CRLDemoConfig, run_crl_demo
 from eval.goal_demo import GoalDemoConfig, run_goal_demo
 from eval.gridworld_demo import env_figures
@@ -40,6 +43,12 @@ def main(argv=None) -> None:
     with console.status("GridWorld: random and shortest-path agents"):
         stats = env_figures(grid)
     console.print(f"[bold]GridWorld agents[/]: {json.dumps(stats['agents'])}")
+
+    maze_dir = args.out / "maze"
+    maze_dir.mkdir(parents=True, exist_ok=True)
+    with console.status("Maze: a strip of first-person frames"):
+        save_frame_strip(maze_dir / "frames.png", num_frames=18)
+    console.print(f"[bold]Maze[/]: frames along a random trajectory in {maze_dir / 'frames.png'}")
 
     goal_config = GoalDemoConfig()
     if args.quick:
@@ -62,7 +71,7 @@ def main(argv=None) -> None:
         crl_config = CRLDemoConfig(max_wall_s=20, novel=novel)
     crl = run_crl_demo(grid, results[next(iter(results))]["lattice"], crl_config, log=console.print)
     console.print(f"[bold]CRL pretraining[/] (final success): {json.dumps(crl['pretrain'])}")
-    console.print((grid / "novel_rewards.md").read_text())
+    console.print((grid / "novel_rewards.md").read_text().split("\n\n")[0])  # the per-category means
     console.print(f"demo finished in {time.perf_counter() - start:.0f} s; outputs under {args.out}/")
 
 

@@ -21,7 +21,8 @@ reward far better than the paper's space at any budget we tried (see the note on
 class GoalDemoConfig:
     """Sizes of the demo's goal-model runs (small enough for a laptop CPU)."""
 
-    lattice_updates: int = 1000
+    lattice_updates: int = 700
+    """700 updates (training pair accuracy 0.953, against 0.969 at 1000) keep the demo within its 15 minutes."""
     paper_updates: int = 200
     """The paper's space is trained on the first range only (its GRU is the slow part of the demo)."""
     paper_warmup_fraction: float = 0.05
@@ -44,7 +45,7 @@ def run_goal_demo(out: Path, config: GoalDemoConfig = GoalDemoConfig(), log=prin
         for kind, updates in (("lattice", config.lattice_updates), ("paper", config.paper_updates * first)):
             if updates == 0:
                 continue
-            log(f"[{range_name}] training the {kind} goal space for {updates} updates")
+            log(f"{range_name}: training the {kind} goal space for {updates} updates")
             warmup = int(config.paper_warmup_fraction * updates * GoalModelConfig().env_steps_per_update)
             goal = GoalModelConfig(kind=kind, warmup_env_steps=warmup)
             tcfg = TrainConfig(max_range=max_range, goal=goal, updates=updates,
@@ -61,7 +62,7 @@ def run_goal_demo(out: Path, config: GoalDemoConfig = GoalDemoConfig(), log=prin
                 spaces["paper"] = (space, params, None)
         env = make_env(TrainConfig(max_range=max_range))
         spaces["observational"] = (make_goal_space(GoalModelConfig(kind="observational"), env.spec.obs_shape), {}, None)
-        log(f"[{range_name}] encoding {len(env.rewards)} rewards into goals of {len(spaces)} goal spaces")
+        log(f"{range_name}: encoding {len(env.rewards)} rewards into goals of {len(spaces)} goal spaces")
         table = reward_encoding(env, spaces, jax.random.key(config.seed + 1), config.reward_train, config.reward_test,
                                 out=folder / "rewards")  # fmt: skip
         columns = list(spaces)

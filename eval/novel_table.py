@@ -103,7 +103,8 @@ def main(argv=None) -> dict:
         agents[name] = load_run(Path(folder))
     config = NovelRewardConfig(budget=args.budget, refine_steps=args.refine_steps)
     result = novel_reward_table(agents, args.out, args.seeds, config)
-    print((args.out / "novel_rewards.md").read_text())
+    print((args.out / "novel_rewards.md").read_text().split("\n\n")[0])  # the per-category means
+    print(f"per-reward rows: {args.out / 'novel_rewards.md'}")
     return result
 
 
