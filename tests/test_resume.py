@@ -199,7 +199,8 @@ def _flip_byte(p: Path) -> None:
 DAMAGE = {
     "truncated array file": (lambda d: _truncate(_biggest(d)), "cannot be read"),
     "deleted array file": (lambda d: _biggest(d).unlink(), "cannot be read"),
-    "flipped byte": (lambda d: _flip_byte(_biggest(d)), "corrupt: its arrays do not match the checksum"),
+    # A flipped byte is caught by the checksum, or before it by the compressed store's own check: both refuse.
+    "flipped byte": (lambda d: _flip_byte(_biggest(d)), "corrupt: its arrays do not match the checksum|cannot be read"),
     "truncated metadata": (lambda d: _truncate(d / "meta" / "metadata"), "cannot be read"),
     "deleted metadata": (lambda d: (d / "meta" / "metadata").unlink(), "cannot be read"),
 }
