@@ -11,7 +11,9 @@ and ``ratio_state`` likewise for state observations. If the anchor cannot run, `
 ratios are ``None``.
 
 Importing this module before jax's backend starts asks for two host devices
-(``--xla_force_host_platform_device_count=2``), over which the env shards its physics (DESIGN.md).
+(``--xla_force_host_platform_device_count=2``), over which the env shards its whole step (physics, rendering,
+auto-reset; DESIGN.md). ``load_avg_1m_start`` / ``load_avg_1m`` are the machine's 1-minute load average
+before and after the run: other work on the machine slows every rate here, the anchor's included.
 """
 
 from __future__ import annotations
@@ -110,6 +112,7 @@ def bench_fetchpush(batches=(1, 64, 256, 1024), anchor: bool = True) -> dict:
 
     import envs
 
+    load_start = os.getloadavg()[0]
     rows = []
     for batch in batches:
         num_steps = max(8, min(100, 4096 // batch))
@@ -122,10 +125,12 @@ def bench_fetchpush(batches=(1, 64, 256, 1024), anchor: bool = True) -> dict:
             print(f"fetchpush  {impl:<6} B={batch:<5} {rate:>10,.0f} steps/s  ({took:.0f} s)", flush=True)
     result = {
         "env": "fetchpush",
-        "pipeline": "brax.mjx (Newton, 4 iterations, 8 line-search steps), 20 substeps",
+        "pipeline": "brax.mjx (Newton, 4 iterations, 4 line-search steps), 20 substeps; the step sharded over "
+        "the host devices",
         "devices": len(jax.devices()),
         "image_size": 64,
         "rows": rows,
+        "load_avg_1m_start": load_start,
         "load_avg_1m": os.getloadavg()[0],
     }
     result["ratio"] = result["ratio_state"] = None

@@ -166,9 +166,9 @@ def test_sample_states(env):
 
 @pytest.mark.timeout(240)
 def test_no_hang_at_batch_1024():
-    """MJX under vmap at B >= 512 on one device deadlocked in XLA's batched Cholesky: chunks of 256 avoid
-    it."""
-    big = envs.make("fetchpush", num_envs=1024, obs_type="state", n_substeps=1)
+    """MJX under vmap at B >= 512 on one device deadlocked in XLA's batched Cholesky: chunks of 256 (the
+    largest allowed; the default is 64) avoid it."""
+    big = envs.make("fetchpush", num_envs=1024, obs_type="state", n_substeps=1, chunk_size=256)
     state = big.reset(jax.random.key(0))
     state = jax.jit(big.step)(state, big.spec.actions.sample(jax.random.key(1), 1024))
     assert np.isfinite(np.asarray(state.obs)).all()
@@ -191,6 +191,19 @@ def renderers(image_env):
     )
 
 
+def _far_away(camera, n):
+    """``f32[n, K, 12]`` primitive poses all behind the camera (culled), identity rotations."""
+    from envs.fetchpush_brax.camera import NUM_PRIMS
+
+    pose = np.concatenate([camera.origin - 10.0 * camera.forward, np.eye(3).reshape(9)]).astype(np.float32)
+    return np.tile(pose, (n, NUM_PRIMS, 1))
+
+
+def _compare(warp_img, ref_img):
+    diff = np.abs(warp_img.astype(int) - ref_img.astype(int)).max(axis=-1)
+    assert (diff <= 1).mean() >= 0.999, (diff > 1).mean()
+
+
 def test_warp_renderer_matches_reference(image_env, renderers):
     states = jax.jit(image_env.sample_states, static_argnums=1)(jax.random.key(5), 64)
     q = states.q
@@ -201,38 +214,181 @@ def test_warp_renderer_matches_reference(image_env, renderers):
     block = q[:, 3:6].at[32:, 2].set(S.BLOCK_REST_Z + 0.01)
     warp_img, ref_img = (np.asarray(f(grip, block, quat)) for f in renderers)
     assert warp_img.shape == (64, 64, 64, 3) and warp_img.dtype == np.uint8
-    diff = np.abs(warp_img.astype(int) - ref_img.astype(int)).max(axis=-1)
-    assert (diff <= 1).mean() >= 0.999, (diff > 1).mean()
+    _compare(warp_img, ref_img)
     # sample_states renders with the Warp kernel (yaw-only quaternions: the first 32 are unchanged).
     np.testing.assert_array_equal(np.asarray(states.obs[:32]), warp_img[:32])
 
 
-def _block_column(image):
-    red = (image[..., 0].astype(int) > 150) & (image[..., 1] < 80)  # the block's colour, lit or not
+def test_warp_renderer_matches_reference_on_random_primitives(image_env):
+    """Every primitive (boxes, the sphere, the capsule) at random positions in front of the camera, near and
+    far, with random rotations: kernel and reference agree."""
+    from envs.fetchpush_brax import camera as C
+    from envs.fetchpush_brax import reference, render
+
+    camera = image_env.camera
+    n, k = 48, C.NUM_PRIMS
+    keys = jax.random.split(jax.random.key(7), 3)
+    depth = jax.random.uniform(keys[0], (n, k, 1), minval=0.03, maxval=1.2)  # some reach behind the camera
+    side = jax.random.uniform(keys[1], (n, k, 2), minval=-0.35, maxval=0.35) * depth
+    centre = (
+        jnp.asarray(camera.origin)
+        + depth * jnp.asarray(camera.forward)
+        + side[..., :1] * jnp.asarray(camera.right)
+        + side[..., 1:] * jnp.asarray(camera.up)
+    )
+    quat = jax.random.normal(keys[2], (n * k, 4))
+    rot = C.quat_to_mat(quat / jnp.linalg.norm(quat, axis=1, keepdims=True)).reshape(n, k, 9)
+    prims = jnp.concatenate([centre, rot], axis=-1).astype(jnp.float32)  # f32[n, K, 12]
+    warp_img = np.asarray(jax.jit(lambda p: render.render_primitives(camera, p))(prims))
+    ref_img = np.asarray(jax.jit(lambda p: reference.render_primitives(camera, p))(prims))
+    background = np.asarray(reference.render_primitives(camera, _far_away(camera, 1)))[0]
+    covered = (ref_img != background).any(axis=-1).mean()
+    assert covered > 0.1, covered  # the primitives fill a good part of the images
+    _compare(warp_img, ref_img)
+
+
+def _one_primitive_image(camera, index, pose, rgb=(200.0, 0.0, 0.0)):
+    """The Warp image ``u8[S, S, 3]`` of primitive ``index`` alone at ``pose: f32[12]``, coloured ``rgb``."""
+    import dataclasses
+
+    from envs.fetchpush_brax import render
+
+    camera = dataclasses.replace(camera, rgb=np.tile(np.asarray(rgb, np.float32), (camera.rgb.shape[0], 1)))
+    prims = _far_away(camera, 1)
+    prims[0, index] = pose
+    return np.asarray(render.render_primitives(camera, jnp.asarray(prims)))[0]
+
+
+def _red(image):
+    """Where ``image: u8[S, S, 3]`` shows the pure-red test colour (no background colour lacks green)."""
+    return (image[..., 0] > 0) & (image[..., 1] == 0) & (image[..., 2] == 0)
+
+
+def _check_mask(image, distance, radius, band=0.03):
+    """Pixels whose ray passes within ``radius`` (``distance: f64[S, S]``, from the primitive's core) are
+    red, the others not, except within ``band`` (relative) of the silhouette."""
+    red = _red(image)
+    inside, outside = distance < radius * (1 - band), distance > radius * (1 + band)
+    assert inside.sum() > 50, inside.sum()
+    assert red[inside].all() and not red[outside].any()
+
+
+def test_sphere_covers_its_disc(image_env):
+    from envs.fetchpush_brax import camera as C
+
+    camera = image_env.camera
+    size = camera.image_size
+    rays = camera.rays.astype(np.float64)
+    unit = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+    p = 20 * size + 37  # the sphere's centre on this pixel's ray, 0.4 m away
+    radius = float(camera.size[4, 0])
+    centre = camera.origin + 0.4 * unit[p]
+    pose = np.concatenate([centre, np.eye(3).reshape(9)]).astype(np.float32)
+    image = _one_primitive_image(camera, 4, pose, rgb=(100.0, 0.0, 0.0))
+    line = np.linalg.norm(np.cross(centre - camera.origin, unit), axis=1).reshape(size, size)
+    _check_mask(image, line, radius)
+    # Lambert shading: on the centre ray the normal is -ray.
+    n = -unit[p]
+    shade = C.AMBIENT + C.DIFFUSE * max(n @ C.LIGHT, 0) + C.HEADLIGHT * max(-(n @ camera.forward), 0)
+    assert abs(int(image[20, 37, 0]) - int(100 * shade)) <= 1, (image[20, 37], 100 * shade)
+
+
+def test_capsule_silhouette(image_env):
+    camera = image_env.camera
+    size = camera.image_size
+    radius, half = (float(x) for x in camera.size[5, :2])
+    # The axis along image right (the rotation's third column), 0.35 m in front of the camera.
+    axis = camera.right.astype(np.float64)
+    c0 = camera.up.astype(np.float64)
+    rot = np.stack([c0, np.cross(axis, c0), axis], axis=1)
+    assert np.isclose(np.linalg.det(rot), 1.0)
+    centre = camera.origin + 0.35 * camera.forward
+    pose = np.concatenate([centre, rot.reshape(9)]).astype(np.float32)
+    image = _one_primitive_image(camera, 5, pose)
+    unit = camera.rays / np.linalg.norm(camera.rays, axis=1, keepdims=True)
+    segment = centre + np.linspace(-half, half, 801)[:, None] * axis  # f64[801, 3]
+    rel = segment - camera.origin
+    dist = np.linalg.norm(np.cross(rel[None], unit[:, None]), axis=-1).min(axis=1).reshape(size, size)
+    _check_mask(image, dist, radius)
+    red = _red(image)
     cols = np.nonzero(red.any(axis=0))[0]
+    rows = np.nonzero(red.any(axis=1))[0]
+    assert cols.size > rows.size  # a stadium lying along the image's rows
+
+
+def _block_column(image, empty):
+    changed = (image != empty).any(axis=-1)
+    cols = np.nonzero(changed.any(axis=0))[0]
     assert cols.size, "block not visible"
     return cols.mean()
 
 
 def test_block_moved_left_appears_left(renderers):
     warp_render = renderers[0]
-    grip = jnp.tile(jnp.array([1.3, 1.0, 0.6]), (2, 1))
-    block = jnp.array([[1.3, 0.8, S.BLOCK_REST_Z], [1.15, 0.8, S.BLOCK_REST_Z]])
-    quat = jnp.tile(jnp.array([1.0, 0, 0, 0]), (2, 1))
+    grip = jnp.tile(jnp.array([1.3, 1.0, 0.6]), (3, 1))
+    block = jnp.array([[1.3, 0.8, S.BLOCK_REST_Z], [1.15, 0.8, S.BLOCK_REST_Z], [1.3, 0.8, 0.2]])  # last: hidden
+    quat = jnp.tile(jnp.array([1.0, 0, 0, 0]), (3, 1))
     images = np.asarray(warp_render(grip, block, quat))
-    assert _block_column(images[1]) < _block_column(images[0]) - 5
-    assert abs(_block_column(images[0]) - 32) < 8  # x = 1.3 is near the centre (the camera looks at x = 1.25)
+    assert _block_column(images[1], images[2]) < _block_column(images[0], images[2]) - 5
+    assert abs(_block_column(images[0], images[2]) - 32) < 8  # x = 1.3 is near the centre (looking at 1.25)
+    block_px = images[0][(images[0] != images[2]).any(axis=-1)]
+    assert block_px.max() < 80  # Fetch's dark block on its white table
 
 
-def test_image_env_steps_and_resets(image_env):
-    state = jax.jit(image_env.reset)(jax.random.key(0))
+@pytest.fixture(scope="module")
+def image_step(image_env):
+    return jax.jit(image_env.step)
+
+
+@pytest.fixture(scope="module")
+def image_reset(image_env):
+    return jax.jit(image_env.reset)
+
+
+SHARDED = r"""
+import os, sys
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+import jax, numpy as np
+import envs
+env = envs.make("fetchpush", num_envs=4, obs_type="image", n_substeps=1)
+assert env._mesh is not None and len(jax.devices()) == 2
+step = jax.jit(env.step)
+state = jax.jit(env.reset)(jax.random.key(0))
+for action in jax.random.uniform(jax.random.key(1), (3, 4, 4), minval=-1.0, maxval=1.0):
+    state = step(state, action)
+np.savez(sys.argv[1], obs=np.asarray(state.obs), pos=np.asarray(state.pos), qd=np.asarray(state.qd))
+"""
+
+
+@pytest.mark.timeout(240)
+def test_step_sharded_over_two_devices_equals_one_device(image_reset, image_step, tmp_path):
+    """With two host devices the whole step (physics, Warp rendering, resets) runs per device under
+    ``shard_map``: the same results as on one device."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "sharded.npz"
+    proc = subprocess.run([sys.executable, "-c", SHARDED, str(out)], capture_output=True, text=True, timeout=230)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    sharded = np.load(out)
+    state = image_reset(jax.random.key(0))
+    for action in jax.random.uniform(jax.random.key(1), (3, 4, 4), minval=-1.0, maxval=1.0):
+        state = image_step(state, action)
+    np.testing.assert_allclose(sharded["pos"], np.asarray(state.pos), atol=1e-5)
+    np.testing.assert_allclose(sharded["qd"], np.asarray(state.qd), atol=1e-4)
+    diff = np.abs(sharded["obs"].astype(int) - np.asarray(state.obs).astype(int)).max(axis=-1)
+    assert (diff <= 1).mean() >= 0.999
+
+
+def test_image_env_steps_and_resets(image_env, image_reset, image_step):
+    state = image_reset(jax.random.key(0))
     assert (
         state.obs.shape == (4, 64, 64, 3)
         and state.obs.dtype == jnp.uint8
         and state.goal.shape == state.obs.shape
     )
     assert not np.array_equal(np.asarray(state.obs), np.asarray(state.goal))
-    step = jax.jit(image_env.step)
+    step = image_step
     for _ in range(50):
         new = step(state, jnp.zeros((4, 4)))
         if not new.truncated.any():

@@ -1,4 +1,4 @@
-"""The fixed camera of image-based FetchPush (contrastive RL) and the per-image geometry the renderers read.
+"""The fixed camera of image-based FetchPush (contrastive RL), the scene's rendered primitives and their shading.
 
 The camera looks at ``(1.25, 0.8, 0.4)`` from distance 0.65, azimuth 90 degrees, elevation -40 degrees
 (MuJoCo's free-camera convention: it sits at ``lookat - distance * forward``, ``forward = (cos el cos az, cos
@@ -7,12 +7,18 @@ image up is away from the camera (``+y``) and up. Pixel ``(row, col)``'s ray is 
 up`` with ``sx = (2 (col + 0.5) / S - 1) tan(fovy / 2)``, ``sy = -(2 (row + 0.5) / S - 1) tan(fovy / 2)`` (not
 normalised).
 
-The table, the floor and the sky never move: their image (``bg_px``: packed ``r + 256 g + 65536 b``) and
-depth along each pixel's ray (``bg_t``) are traced once when the camera is made, with the same arithmetic
-(``reference.trace``). Each frame then traces only the dynamic boxes, in this order: block, palm, left
-finger, right finger; each as ``centre (3)`` and the rotation world-from-box ``R (3 x 3, row-major)``:
-``f32[N, 4, 12]``. Shading is flat: ``colour * (AMBIENT + DIFFUSE * max(0, n . light))``, truncated to a
-byte; the sky has its own colour.
+The table, the floor (Fetch's finite ``floor0``) and the sky never move: their image (``bg_px``: packed ``r +
+256 g + 65536 b``) and depth along each pixel's ray (``bg_t``) are traced once when the camera is made, with
+the same arithmetic (``reference.trace``). Each frame then traces only the dynamic primitives, in this order
+(``PRIMITIVES``): the block (a box), the two fingers (boxes), the ``gripper_link`` (a box), the
+``wrist_roll_link`` (a sphere) and the ``wrist_flex_link`` (a capsule); each as ``centre (3)`` and the
+rotation world-from-primitive ``R (3 x 3, row-major)``: ``f32[N, K, 12]``. A box has half-sizes ``size``, a
+sphere radius ``size[0]``, a capsule radius ``size[0]`` and half-length ``size[1]`` along its local ``z``.
+
+Shading is MuJoCo's default lighting of the Fetch scene without its specular term, per hit normal ``n``:
+``colour * (AMBIENT + DIFFUSE * max(0, n . LIGHT) + HEADLIGHT * max(0, -n . forward))`` (Fetch's light from
+above plus MuJoCo's headlight along the view), capped at 255 and truncated to a byte; flat on boxes (one
+normal per face), Lambert on spheres and capsules. The sky has its own colour.
 """
 
 from __future__ import annotations
@@ -31,12 +37,39 @@ DISTANCE = 0.65
 AZIMUTH_DEG = 90.0
 ELEVATION_DEG = -40.0
 FOVY_DEG = 45.0
-AMBIENT = 0.4
-DIFFUSE = 0.6
-LIGHT = np.array([0.3, -0.5, 1.0], np.float32) / np.linalg.norm([0.3, -0.5, 1.0]).astype(np.float32)
-NUM_BOXES = 4
+AMBIENT = 0.3  # Fetch's light0 ambient 0.2 + MuJoCo's headlight ambient 0.1
+DIFFUSE = 0.8  # light0: directional, pointing down
+HEADLIGHT = 0.4  # MuJoCo's headlight diffuse, along the camera's forward
+LIGHT = np.array([0.0, 0.0, 1.0], np.float32)  # towards light0
+BOX, SPHERE, CAPSULE = 0, 1, 2
 TINY = 1e-9
 FAR = 1e9
+
+# name, kind, size, offset from the grip point (None: the block, at its own pose), colour
+PRIMITIVES = (
+    ("block", BOX, (S.BLOCK_HALF,) * 3, None, S.RGB_BLOCK),
+    ("finger_l", BOX, tuple(S.FINGER_HALF), (0.0, S.FINGER_Y, S.FINGER_Z), S.RGB_FINGER),
+    ("finger_r", BOX, tuple(S.FINGER_HALF), (0.0, -S.FINGER_Y, S.FINGER_Z), S.RGB_FINGER),
+    ("gripper_link", BOX, tuple(S.LINK_HALF), (0.0, 0.0, S.LINK_Z), S.RGB_LINK),
+    ("wrist_roll", SPHERE, (S.WRIST_ROLL_RADIUS, 0.0, 0.0), (0.0, 0.0, S.WRIST_ROLL_Z), S.RGB_LINK),
+    (
+        "wrist_flex",
+        CAPSULE,
+        (S.WRIST_FLEX_RADIUS, S.WRIST_FLEX_HALF_LENGTH, 0.0),
+        (0.0, 0.0, S.WRIST_FLEX_Z),
+        S.RGB_WRIST,
+    ),
+)
+NUM_PRIMS = len(PRIMITIVES)
+
+
+def bounding_radius(kind: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """``f32[K]``: radii of spheres about the primitives' centres that hold them."""
+    size = np.asarray(size, np.float64)
+    box = np.sqrt(np.sum(size**2, axis=-1))
+    return np.where(kind == BOX, box, size[..., 0] + np.where(kind == CAPSULE, size[..., 1], 0.0)).astype(
+        np.float32
+    )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -45,11 +78,16 @@ class Camera:
 
     image_size: int
     origin: np.ndarray  # f32[3]
+    forward: np.ndarray  # f32[3]: unit view direction (the headlight's)
+    right: np.ndarray  # f32[3]: unit image-right direction
+    up: np.ndarray  # f32[3]: unit image-up direction
+    tan_half: float  # tan(fovy / 2)
     rays: np.ndarray  # f32[S * S, 3]: pixel directions, row-major over (row, col)
-    half: np.ndarray  # f32[NB, 3]: dynamic box half-sizes
-    radius2: np.ndarray  # f32[NB]: squared radii of spheres around them (the kernel's cull; 1 % margin)
-    rgb: np.ndarray  # f32[NB, 3]: dynamic box colours in 0..255
-    light: np.ndarray  # f32[3]
+    kind: np.ndarray  # i32[K]: BOX, SPHERE or CAPSULE
+    size: np.ndarray  # f32[K, 3]: box half-sizes; sphere (radius, 0, 0); capsule (radius, half-length, 0)
+    radius: np.ndarray  # f32[K]: bounding-sphere radii
+    radius2: np.ndarray  # f32[K]: squared bounding radii with a 1 % margin (the kernel's cull)
+    rgb: np.ndarray  # f32[K, 3]: colours in 0..255
     bg_t: np.ndarray  # f32[S * S]: depth of the static scene along each ray (FAR for the sky)
     bg_px: np.ndarray  # u32[S * S]: its packed colour
 
@@ -68,30 +106,48 @@ def make_camera(image_size: int = 64) -> Camera:
     s = (2 * (np.arange(image_size) + 0.5) / image_size - 1) * tan
     sx, sy = np.meshgrid(s, -s)  # [row, col]
     rays = (forward + sx[..., None] * right + sy[..., None] * up).reshape(-1, 3).astype(np.float32)
-    half = np.stack([[S.BLOCK_HALF] * 3, S.PALM_HALF, S.FINGER_HALF, S.FINGER_HALF]).astype(np.float32)
-    rgb = (np.array([S.RGB_BLOCK, S.RGB_PALM, S.RGB_FINGER, S.RGB_FINGER]) * 255).astype(np.float32)
-    # The static scene: the table box over the floor plane (below the horizon) and the sky.
+    forward = forward.astype(np.float32)
+    kind = np.array([p[1] for p in PRIMITIVES], np.int32)
+    size = np.array([p[2] for p in PRIMITIVES], np.float32)
+    rgb = (np.array([p[4] for p in PRIMITIVES]) * 255).astype(np.float32)
+    radius = bounding_radius(kind, size)
+    # The static scene: the table box over Fetch's finite floor (a rectangle of the plane z = 0) and the sky.
     dz = rays[:, 2]
-    floor_t = np.where(dz < 0, -origin[2] / np.where(dz < 0, dz, -1.0), FAR).astype(np.float32)
-    floor_shade = np.float32(AMBIENT + DIFFUSE * max(float(LIGHT[2]), 0.0))
-    floor_rgb = (np.asarray(S.RGB_FLOOR) * 255).astype(np.float32) * floor_shade
-    sky_rgb = (np.asarray(S.RGB_SKY) * 255).astype(np.float32)
-    bg_rgb = np.where((floor_t < FAR)[:, None], floor_rgb, sky_rgb).astype(np.float32)
+    floor_t = np.where(dz < 0, -origin[2] / np.where(dz < 0, dz, -1.0), FAR)
+    hit = origin[None, :2] + floor_t[:, None] * rays[:, :2]
+    on_floor = (dz < 0) & np.all(np.abs(hit - S.FLOOR_CENTRE) <= S.FLOOR_HALF, axis=1)
+    floor_t = np.where(on_floor, floor_t, FAR).astype(np.float32)
+    floor_shade = AMBIENT + DIFFUSE * max(float(LIGHT[2]), 0.0) + HEADLIGHT * max(-float(forward[2]), 0.0)
+    floor_rgb = np.minimum((np.asarray(S.RGB_FLOOR) * 255).astype(np.float32) * np.float32(floor_shade), 255.0)
+    sky_rgb = np.round(np.asarray(S.RGB_SKY) * 255).astype(np.float32)
+    bg_rgb = np.floor(np.where(on_floor[:, None], floor_rgb, sky_rgb)).astype(np.float32)
     table = np.concatenate([S.TABLE_POS, np.eye(3, dtype=np.float32).reshape(9)])[None, None]  # f32[1, 1, 12]
-    table_rgb = (np.asarray([S.RGB_TABLE]) * 255).astype(np.float32)
     colour, depth = reference.trace(
-        origin, rays, table, S.TABLE_HALF[None], table_rgb, LIGHT, floor_t, np.floor(bg_rgb)
+        origin,
+        rays,
+        forward,
+        table,
+        np.array([BOX], np.int32),
+        S.TABLE_HALF[None],
+        (np.asarray([S.RGB_TABLE]) * 255).astype(np.float32),
+        floor_t,
+        bg_rgb,
     )
     colour = np.asarray(colour[0]).astype(np.uint32)  # u32[P, 3]: already whole numbers
     bg_px = colour[:, 0] + 256 * colour[:, 1] + 65536 * colour[:, 2]
     return Camera(
         image_size=image_size,
         origin=origin,
+        forward=forward,
+        right=right.astype(np.float32),
+        up=up.astype(np.float32),
+        tan_half=tan,
         rays=rays,
-        half=half,
-        radius2=(np.sum(half.astype(np.float64) ** 2, axis=1) * 1.01**2).astype(np.float32),
+        kind=kind,
+        size=size,
+        radius=radius,
+        radius2=((radius.astype(np.float64) * 1.01) ** 2).astype(np.float32),
         rgb=rgb,
-        light=LIGHT,
         bg_t=np.asarray(depth[0], np.float32),
         bg_px=bg_px.astype(np.uint32),
     )
@@ -111,18 +167,16 @@ def quat_to_mat(quat: jax.Array) -> jax.Array:
     )
 
 
-def box_poses(grip: jax.Array, block: jax.Array, quat: jax.Array) -> jax.Array:
-    """``f32[N, 4, 12]`` dynamic box centres and rotations from grip and block positions ``f32[N, 3]`` and the
-    block's quaternion ``f32[N, 4]`` (normalised here)."""
+def primitive_poses(grip: jax.Array, block: jax.Array, quat: jax.Array) -> jax.Array:
+    """``f32[N, K, 12]`` primitive centres and rotations (``PRIMITIVES`` order) from grip and block positions
+    ``f32[N, 3]`` and the block's quaternion ``f32[N, 4]`` (normalised here)."""
     n = grip.shape[0]
     quat = quat / jnp.maximum(jnp.linalg.norm(quat, axis=1, keepdims=True), 1e-12)
     eye = jnp.broadcast_to(jnp.eye(3, dtype=jnp.float32).reshape(9), (n, 9))
-    palm = grip + jnp.array([0.0, 0.0, S.PALM_Z], jnp.float32)
-    left = grip + jnp.array([0.0, S.FINGER_GAP, S.FINGER_Z], jnp.float32)
-    right = grip + jnp.array([0.0, -S.FINGER_GAP, S.FINGER_Z], jnp.float32)
-    rot = quat_to_mat(quat).reshape(n, 9)
-    centres = [block, palm, left, right]
-    rots = [rot, eye, eye, eye]
-    return jnp.stack([jnp.concatenate([c, r], axis=1) for c, r in zip(centres, rots)], axis=1).astype(
-        jnp.float32
-    )
+    poses = []
+    for _, _, _, offset, _ in PRIMITIVES:
+        if offset is None:
+            poses.append(jnp.concatenate([block, quat_to_mat(quat).reshape(n, 9)], axis=1))
+        else:
+            poses.append(jnp.concatenate([grip + jnp.asarray(offset, jnp.float32), eye], axis=1))
+    return jnp.stack(poses, axis=1).astype(jnp.float32)

@@ -5,7 +5,7 @@ observation    ``obs_type="state"``: ``f32[B, 25]``, Fetch's layout: grip positi
                block minus grip (3), finger state (2), block rotation as Euler angles (3), block linear
                velocity minus the grip's (3), block angular velocity (3), grip velocity (3), finger velocity
                (2); velocities times the control period 0.04 s as in Gymnasium-Robotics. The fingers are
-               closed (FetchPush blocks the gripper): finger state is constant, finger velocity 0.
+               closed (FetchPush blocks the gripper): finger state and velocity 0, as Fetch reports them.
                ``obs_type="image"``: ``u8[B, S, S, 3]`` (``S = image_size``) from the fixed camera of
                contrastive RL (look-at ``(1.25, 0.8, 0.4)``, distance 0.65, azimuth 90, elevation -40),
                rendered by a Warp raycaster (``render.py``) or its pure-JAX reference (``reference.py``)
@@ -23,9 +23,12 @@ episode        start: gripper at Fetch's home, block uniform within 0.15 m of it
 
 Physics: ``brax.io.mjcf`` loads the primitive scene (``scene.py``); each env step is 20 substeps of
 ``brax.mjx.pipeline.step`` (0.002 s), batched with ``jax.vmap``. To avoid XLA's batched-Cholesky deadlock
-at B >= 512 on one device (DESIGN.md), the batch is split over the host devices with ``jax.shard_map`` when
-there are several (``XLA_FLAGS=--xla_force_host_platform_device_count=2``) and, on each device, run in
-chunks of at most ``chunk_size`` envs by ``lax.map``. Novel rewards: ``rewards.py``.
+at B >= 512 on one device (DESIGN.md), each device runs its envs in chunks of at most ``chunk_size`` by
+``lax.map``. When there are several host devices (``XLA_FLAGS=--xla_force_host_platform_device_count=2``)
+and they divide the batch, the whole ``step`` (physics, rendering, auto-reset) runs on each device's share
+of the batch under ``jax.shard_map``: each device renders only its own envs (a Warp call outside it ran on
+the gathered batch on every device, twice the work behind Warp's one lock) and the devices need not meet
+within a step. Novel rewards: ``rewards.py``.
 """
 
 from __future__ import annotations
@@ -47,9 +50,9 @@ from envs.fetchpush_brax.rewards import make_rewards
 OBS_DIM = 25
 CONTROL_DT = S.TIMESTEP * S.N_SUBSTEPS  # 0.04 s
 ACTION_SCALE = 0.05  # metres per unit action, as Fetch's mocap control
-WORKSPACE_LO = np.array([0.95, 0.3, 0.41], np.float32)
+WORKSPACE_LO = np.array([0.95, 0.3, 0.42], np.float32)  # z: the fingertips 1.5 mm above the table
 WORKSPACE_HI = np.array([1.65, 1.2, 0.8], np.float32)
-FINGER_STATE = np.array([S.FINGER_GAP, S.FINGER_GAP], np.float32)
+FINGER_STATE = np.zeros(2, np.float32)  # Fetch's blocked finger joints
 NUM_CANDIDATES = 8  # block start candidates drawn per episode (the first at least 0.1 m from the grip)
 
 
@@ -64,12 +67,16 @@ class FetchPushConfig:
     n_substeps: int = S.N_SUBSTEPS
     """Physics substeps per env step; 20 is Fetch's (tests use fewer where exact physics does not matter)."""
     distance_threshold: float = 0.05
+    terminate_at_goal: bool = False
+    """Part of the env contract; FetchPush, as Gymnasium-Robotics', never ends an episode at the goal (``True``
+    is refused): success is ``reward`` (the block within ``distance_threshold``)."""
     obj_range: float = 0.15
     target_range: float = 0.15
     border: float = 0.05
     """Width in metres of the table border of the ``*_table_border`` rewards."""
-    chunk_size: int = 256
-    """Most envs stepped by one ``vmap`` on one device (XLA's batched Cholesky deadlocks at >= 512)."""
+    chunk_size: int = 64
+    """Most envs stepped by one ``vmap`` on one device (XLA's batched Cholesky deadlocks at >= 512; at
+    B = 1024, state, chunks of 64 gave 8 % more env steps per CPU second than 256, 32 no more than 64)."""
     shard: bool = True
     """Split the batch over all host devices when there are several and they divide it."""
 
@@ -86,6 +93,9 @@ class FetchPushConfig:
             raise ValueError(
                 f"chunk_size must be at most 256 (MJX deadlock at >= 512), got {self.chunk_size!r}"
             )
+        if self.terminate_at_goal:
+            raise ValueError("FetchPush never terminates at the goal (as Gymnasium-Robotics' FetchPush): "
+                             "terminate_at_goal must be False")
         for name in ("distance_threshold", "obj_range", "target_range", "border"):
             check_positive(name, getattr(self, name))
         if self.obj_range <= 0.1:
@@ -348,18 +358,31 @@ class FetchPush:
         ``obs`` and ``goal`` belong to the next one and ``final_obs`` / ``final_pos`` hold what the
         action reached. Images: the stepped configurations are rendered every step; the next
         episodes' start and goal images only on steps where some episode ended (``lax.cond``: with
-        equal episode lengths, every 50th step).
+        equal episode lengths, every 50th step; with several devices, where some episode on that device
+        ended). With several host devices that divide the batch, each runs this on its share of the envs
+        (``jax.shard_map``; the module docstring says why).
         """
         n = self.num_envs
         if action.shape != (n, 4):
             raise ValueError(f"action must be f32[{n}, 4], got shape {action.shape}")
+        if self._mesh is None:
+            return self._step_local(state, action)
+        spec = jax.sharding.PartitionSpec("envs")
+        sharded = jax.shard_map(
+            self._step_local, mesh=self._mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False
+        )
+        return sharded(state, action)
+
+    def _step_local(self, state: FetchPushState, action: jax.Array) -> FetchPushState:
+        """``step`` on a share of the batch (all of it on one device): ``action: f32[n, 4]``."""
+        n = action.shape[0]
         action = jnp.clip(action.astype(jnp.float32), -1.0, 1.0)
         target = jnp.clip(
             state.target + ACTION_SCALE * action[:, :3], jnp.asarray(WORKSPACE_LO), jnp.asarray(WORKSPACE_HI)
-        )  # f32[B, 3]
+        )  # f32[n, 3]
         ctrl = target - jnp.asarray(S.GRIPPER_HOME)
-        q, qd, warm = self.physics(state.q, state.qd, state.qacc_warmstart, ctrl)
-        pos = self.positions(q)  # f32[B, 6]
+        q, qd, warm = self._physics_local(state.q, state.qd, state.qacc_warmstart, ctrl)
+        pos = self.positions(q)  # f32[n, 6]
         reward = (
             jnp.sqrt(jnp.sum((pos[:, 3:] - state.goal_pos) ** 2, axis=1)) < self.config.distance_threshold
         )
@@ -393,7 +416,7 @@ class FetchPush:
 
     def sample_states(self, key: jax.Array, n: int) -> FetchPushState:
         """``n`` states independent of any policy: grip ``x, y`` uniform over the workspace (the table and
-        0.1 m around it), ``z`` uniform in ``[0.41, 0.6]``; block ``x, y`` uniform over the same area (so some
+        0.1 m around it), ``z`` uniform in ``[0.42, 0.6]``; block ``x, y`` uniform over the same area (so some
         off the table), resting on the table top or, off it, on the floor, with a uniform yaw. Each observed
         (rendered for images); the goals are those of fresh episodes."""
         if not isinstance(n, int) or n < 1:

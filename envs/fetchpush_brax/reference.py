@@ -1,11 +1,22 @@
 """A pure-``jax.numpy`` reference of the Warp raycaster (``render.py``), mirroring its arithmetic step by
 step.
 
-For every pixel ray ``origin + t * ray`` (``camera.py``): the nearest hit over the boxes (slab test in each
-box's frame: ``o' = R^T (origin - c)``, ``d' = R^T ray``, ``1 / d'`` with ``|d'|`` raised to ``TINY``), kept
-where it is nearer than the static background's depth ``bg_t``; its colour times the flat shade of the hit
-face's normal, truncated to a byte; elsewhere the background's colour. The Warp kernel also skips boxes whose
-bounding sphere the ray misses (a conservative cull: same result).
+For every pixel ray ``origin + t * ray`` (``camera.py``; ``rel = origin - centre``, ``dd = ray . ray``):
+
+- box: slab test in the box's frame (``o' = R^T rel``, ``d' = R^T ray``, ``1 / d'`` with ``|d'|`` raised to
+  ``TINY``); entry ``t`` the largest of the per-axis entries (the first axis on ties), hit when it is positive
+  and not past the exit; normal ``-+`` the entry axis (against the ray);
+- sphere of radius ``r``: ``b = rel . ray``, ``disc = b^2 - dd (rel . rel - r^2)``, ``t = (-b - sqrt(disc)) /
+  dd``; normal ``(rel + t ray) / r``;
+- capsule (radius ``r``, half-length ``h`` along the unit axis ``a``, the third column of ``R``): the union
+  of the infinite cylinder's entry where its axial coordinate ``z = rel . a + t ray . a`` is within ``[-h,
+  h]`` (normal ``(rel + t ray - z a) / r``) and the end spheres at ``+-h a`` (normal ``(rel + t ray -+ h a) /
+  r``): the nearest positive of the three.
+
+The nearest hit over the primitives (the first on ties), kept where it is nearer than the static
+background's depth ``bg_t``, is shaded as ``camera.py`` says; elsewhere the background's colour. The Warp
+kernel also skips primitives whose bounding sphere or screen rectangle the ray misses (conservative culls:
+the same result).
 """
 
 from __future__ import annotations
@@ -14,79 +25,159 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.fetchpush_brax.camera import AMBIENT, DIFFUSE, FAR, TINY, Camera, box_poses
+from envs.fetchpush_brax.camera import (
+    AMBIENT,
+    BOX,
+    CAPSULE,
+    DIFFUSE,
+    FAR,
+    HEADLIGHT,
+    LIGHT,
+    SPHERE,
+    TINY,
+    Camera,
+    primitive_poses,
+)
 
 
 def _safe_inv(d):
     return 1.0 / jnp.where(jnp.abs(d) < TINY, jnp.where(d < 0, -TINY, TINY), d)
 
 
-def trace(origin, rays, boxes, half, rgb, light, bg_t, bg_rgb):
-    """Trace boxes over a background: ``(colour f32[N, P, 3], depth f32[N, P])``, colours truncated.
+def _dot(a, b):
+    """``a[0] b[0] + a[1] b[1] + a[2] b[2]`` in the kernel's order of additions (tuples of arrays)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
-    ``origin: f32[3]``, ``rays: f32[P, 3]``, ``boxes: f32[N, NB, 12]`` (centre, row-major world-from-box
-    rotation), ``half, rgb: f32[NB, 3]``, ``light: f32[3]``, ``bg_t: f32[P]``, ``bg_rgb: f32[P, 3]`` (whole
-    numbers). Depth is that of the nearest box, or ``bg_t`` where no box is nearer.
-    """
-    boxes = jnp.asarray(boxes, jnp.float32)
-    n, nb = boxes.shape[:2]
-    o = jnp.asarray(origin, jnp.float32)
-    d = jnp.asarray(rays, jnp.float32)  # f32[P, 3]
-    light = jnp.asarray(light, jnp.float32)
-    rgb = jnp.asarray(rgb, jnp.float32)
-    c = boxes[..., :3]  # f32[N, NB, 3]
-    r = boxes[..., 3:].reshape(n, nb, 3, 3)  # f32[N, NB, 3, 3]: world from box
-    rel = o - c  # f32[N, NB, 3]
-    # o'_a = sum_i R[i, a] rel_i, in the kernel's order of additions.
-    ol = (
-        rel[..., 0:1] * r[..., 0, :] + rel[..., 1:2] * r[..., 1, :] + rel[..., 2:3] * r[..., 2, :]
-    )  # [N, NB, 3]
-    dl = (
-        d[None, :, None, 0:1] * r[:, None, :, 0, :]
-        + d[None, :, None, 1:2] * r[:, None, :, 1, :]
-        + d[None, :, None, 2:3] * r[:, None, :, 2, :]
-    )  # f32[N, P, NB, 3]
-    inv = _safe_inv(dl)
-    h = jnp.asarray(half, jnp.float32)[None, None]  # f32[1, 1, NB, 3]
-    t1 = (-h - ol[:, None]) * inv
-    t2 = (h - ol[:, None]) * inv
-    tmin = jnp.minimum(t1, t2)
-    tmax = jnp.maximum(t1, t2)
-    # Entry: the largest tmin over axes, the first axis on ties (x, then y, then z).
-    axis = jnp.where(
-        tmin[..., 0] >= tmin[..., 1],
-        jnp.where(tmin[..., 0] >= tmin[..., 2], 0, 2),
-        jnp.where(tmin[..., 1] >= tmin[..., 2], 1, 2),
-    )  # int32[N, P, NB]
-    tnear = jnp.maximum(jnp.maximum(tmin[..., 0], tmin[..., 1]), tmin[..., 2])
-    tfar = jnp.minimum(jnp.minimum(tmax[..., 0], tmax[..., 1]), tmax[..., 2])
+
+def _box(rel, d, rot, half):
+    """Slab test: ``(t, nx, ny, nz)``, ``t = FAR`` where missed. ``rel: f32[N, 1]`` x 3, ``d: f32[1, P]`` x 3,
+    ``rot: f32[N, 1]`` x 9 (row-major), ``half``: three ``np.float32`` (constants round as the kernel's)."""
+    tnear, tfar = None, None
+    for a in range(3):
+        col = (rot[a], rot[3 + a], rot[6 + a])  # R[:, a]
+        ol = rel[0] * col[0] + rel[1] * col[1] + rel[2] * col[2]
+        dl = d[0] * col[0] + d[1] * col[1] + d[2] * col[2]
+        inv = _safe_inv(dl)
+        t1 = (-half[a] - ol) * inv
+        t2 = (half[a] - ol) * inv
+        tmin, tmax = jnp.minimum(t1, t2), jnp.maximum(t1, t2)
+        if a == 0:
+            tnear, tfar, dax = tmin, jnp.minimum(FAR, tmax), dl
+            nrm = col
+        else:
+            later = tmin > tnear  # the first axis on ties
+            tnear = jnp.where(later, tmin, tnear)
+            dax = jnp.where(later, dl, dax)
+            nrm = tuple(jnp.where(later, c, n) for c, n in zip(col, nrm))
+            tfar = jnp.minimum(tfar, tmax)
     hit = (tnear <= tfar) & (tnear > 0.0)
-    tb = jnp.where(hit, tnear, FAR)  # f32[N, P, NB]
-    # The first box on ties, as the kernel's strict "<" scan.
-    best = jnp.argmin(tb, axis=-1)  # int32[N, P]
-    t_box = jnp.take_along_axis(tb, best[..., None], axis=-1)[..., 0]
-    ax = jnp.take_along_axis(axis, best[..., None], axis=-1)[..., 0]
-    dsel = jnp.take_along_axis(dl, best[..., None, None], axis=2)[:, :, 0]  # f32[N, P, 3]
-    dax = jnp.take_along_axis(dsel, ax[..., None], axis=-1)[..., 0]
     sign = jnp.where(dax > 0.0, -1.0, 1.0)
-    rsel = r[jnp.arange(n)[:, None], best]  # f32[N, P, 3, 3]
-    col = jnp.take_along_axis(rsel, ax[..., None, None], axis=-1)[..., 0]  # f32[N, P, 3]: R[:, axis]
-    shade = col[..., 0] * light[0] + col[..., 1] * light[1] + col[..., 2] * light[2]
-    shade = AMBIENT + DIFFUSE * jnp.maximum(sign * shade, 0.0)
-    bg_t = jnp.asarray(bg_t, jnp.float32)[None]  # f32[1, P]
-    use_box = t_box < bg_t
-    colour = jnp.where(use_box[..., None], jnp.floor(rgb[best] * shade[..., None]), jnp.asarray(bg_rgb)[None])
-    return colour, jnp.where(use_box, t_box, bg_t)
+    return (jnp.where(hit, tnear, FAR), *(sign * n for n in nrm))
 
 
-def render_boxes(camera: Camera, boxes: jax.Array) -> jax.Array:
-    """Images ``u8[N, S, S, 3]`` of dynamic box poses ``boxes: f32[N, NB, 12]`` (``camera.py``)."""
-    n = boxes.shape[0]
+def _sphere_t(b, cc, dd):
+    """The entry ``t`` of ``|rel + t d|^2 = r^2`` from ``b = rel . d``, ``cc = rel . rel - r^2``; FAR if
+    none ahead."""
+    disc = b * b - dd * cc
+    t = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / dd
+    return jnp.where((disc >= 0.0) & (t > 0.0), t, FAR)
+
+
+def _sphere(rel, d, dd, r):
+    b = _dot(rel, d)
+    cc = _dot(rel, rel) - r * r
+    t = _sphere_t(b, cc, dd)
+    return (t, *((rel[i] + t * d[i]) / r for i in range(3)))
+
+
+def _capsule(rel, d, dd, rot, r, h):
+    ax = (rot[2], rot[5], rot[8])  # R[:, 2]
+    da = _dot(d, ax)
+    ra = _dot(rel, ax)
+    b = _dot(rel, d)
+    rr = _dot(rel, rel)
+    # The infinite cylinder, kept where its entry is within the segment.
+    big_a = dd - da * da
+    big_b = b - ra * da
+    big_c = rr - ra * ra - r * r
+    disc = big_b * big_b - big_a * big_c
+    safe_a = jnp.where(big_a > TINY, big_a, 1.0)
+    tc = (-big_b - jnp.sqrt(jnp.maximum(disc, 0.0))) / safe_a
+    z = ra + tc * da
+    ok = (big_a > TINY) & (disc >= 0.0) & (tc > 0.0) & (jnp.abs(z) <= h)
+    t = jnp.where(ok, tc, FAR)
+    w = jnp.where(ok, z, 0.0)
+    # The end spheres at -h a, then +h a (the kernel's order; strict "<").
+    for s in (-1.0, 1.0):
+        bs = b - s * h * da
+        cs = rr - 2.0 * s * h * ra + h * h - r * r
+        ts = _sphere_t(bs, cs, dd)
+        nearer = ts < t
+        t = jnp.where(nearer, ts, t)
+        w = jnp.where(nearer, s * h, w)
+    return (t, *((rel[i] + t * d[i] - w * ax[i]) / r for i in range(3)))
+
+
+def trace(origin, rays, forward, prims, kind, size, rgb, bg_t, bg_rgb):
+    """Trace primitives over a background: ``(colour f32[N, P, 3], depth f32[N, P])``, colours truncated.
+
+    ``origin, forward: f32[3]``, ``rays: f32[P, 3]``, ``prims: f32[N, K, 12]`` (centre, row-major
+    world-from-primitive rotation), ``kind: i32[K]`` (static), ``size, rgb: f32[K, 3]``, ``bg_t: f32[P]``,
+    ``bg_rgb: f32[P, 3]`` (whole numbers). Depth is that of the nearest primitive, or ``bg_t`` where none is
+    nearer.
+    """
+    prims = jnp.asarray(prims, jnp.float32)
+    kind = np.asarray(kind)
+    size = np.asarray(size, np.float32)
+    o = np.asarray(origin, np.float32)
+    fwd = np.asarray(forward, np.float32)
+    rays = jnp.asarray(rays, jnp.float32)
+    d = tuple(rays[None, :, i] for i in range(3))  # f32[1, P] each
+    dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    best_t = jnp.broadcast_to(jnp.asarray(bg_t, jnp.float32)[None], (prims.shape[0], rays.shape[0]))  # [N, P]
+    best = jnp.full(best_t.shape, -1, jnp.int32)
+    best_shade = jnp.zeros(best_t.shape, jnp.float32)
+    for k in range(prims.shape[1]):
+        p = prims[:, k, :, None]  # f32[N, 12, 1]
+        rel = tuple(o[i] - p[:, i] for i in range(3))  # f32[N, 1] each
+        rot = tuple(p[:, 3 + i] for i in range(9))
+        if kind[k] == BOX:
+            t, nx, ny, nz = _box(rel, d, rot, tuple(size[k]))
+        elif kind[k] == SPHERE:
+            t, nx, ny, nz = _sphere(rel, d, dd, size[k, 0])
+        elif kind[k] == CAPSULE:
+            t, nx, ny, nz = _capsule(rel, d, dd, rot, size[k, 0], size[k, 1])
+        else:
+            raise ValueError(f"unknown primitive kind {kind[k]}")
+        nl = nx * LIGHT[0] + ny * LIGHT[1] + nz * LIGHT[2]
+        nf = nx * fwd[0] + ny * fwd[1] + nz * fwd[2]
+        shade = AMBIENT + DIFFUSE * jnp.maximum(nl, 0.0) + HEADLIGHT * jnp.maximum(-nf, 0.0)
+        nearer = t < best_t
+        best_t = jnp.where(nearer, t, best_t)
+        best = jnp.where(nearer, k, best)
+        best_shade = jnp.where(nearer, shade, best_shade)
+    rgb = jnp.asarray(rgb, jnp.float32)
+    lit = jnp.floor(jnp.minimum(rgb[jnp.maximum(best, 0)] * best_shade[..., None], 255.0))  # f32[N, P, 3]
+    colour = jnp.where((best >= 0)[..., None], lit, jnp.asarray(bg_rgb, jnp.float32)[None])
+    return colour, best_t
+
+
+def render_primitives(camera: Camera, prims: jax.Array) -> jax.Array:
+    """Images ``u8[N, S, S, 3]`` of primitive poses ``prims: f32[N, K, 12]`` (``camera.py``)."""
+    n = prims.shape[0]
     size = camera.image_size
     px = camera.bg_px.astype(np.int64)
     bg_rgb = np.stack([px % 256, (px // 256) % 256, px // 65536], axis=1).astype(np.float32)  # f32[P, 3]
     colour, _ = trace(
-        camera.origin, camera.rays, boxes, camera.half, camera.rgb, camera.light, camera.bg_t, bg_rgb
+        camera.origin,
+        camera.rays,
+        camera.forward,
+        prims,
+        camera.kind,
+        camera.size,
+        camera.rgb,
+        camera.bg_t,
+        bg_rgb,
     )
     return colour.astype(jnp.uint8).reshape(n, size, size, 3)
 
@@ -94,4 +185,4 @@ def render_boxes(camera: Camera, boxes: jax.Array) -> jax.Array:
 def render(camera: Camera, grip: jax.Array, block: jax.Array, quat: jax.Array) -> jax.Array:
     """Images ``u8[N, S, S, 3]`` of grip and block positions ``f32[N, 3]`` and block quaternions
     ``f32[N, 4]``."""
-    return render_boxes(camera, box_poses(grip, block, quat))
+    return render_primitives(camera, primitive_poses(grip, block, quat))

@@ -181,14 +181,15 @@ def make_train(
             nxt = env_step(env_state, action)
             done = nxt.terminated | nxt.truncated  # bool[E]
             ids = env.observation_ids(nxt, final=True) if has_ids else episode_id  # int32[E]
-            out = (env_state.obs, stored, nxt.final_obs, episode_id, done, nxt.terminated, ids)
+            at_goal = done & (nxt.reward > 0)  # bool[E]: an episode ending at its goal (FetchPush never terminates)
+            out = (env_state.obs, stored, nxt.final_obs, episode_id, done, at_goal, ids)
             return (nxt, episode_id + done.astype(jnp.int32)), out
 
         keys = jax.random.split(key, config.steps_per_update)
         (env_state, episode_id), out = jax.lax.scan(step, (state.env_state, state.episode_id), keys)
         obs, stored, next_obs, episode, done, terminated, ids = out  # leading [T, E]
         buffer = dp.columns(rb.insert(state.buffer, obs, stored, next_obs, episode, ids if has_ids else None))
-        stats = {"episodes": jnp.sum(done), "successes": jnp.sum(terminated)}
+        stats = {"episodes": jnp.sum(done), "successes": jnp.sum(terminated)}  # episodes ending at their goal
         return state.replace(env_state=env_state, episode_id=episode_id, buffer=buffer), stats
 
     def sgd_step(state: TrainState, key: jax.Array):
@@ -335,7 +336,7 @@ def make_evaluate(config: CRLConfig, goal_space: GoalSpace | None = None, num_ep
             goal = goals.single(goal_params, env_state.goal)
             action, _ = policy_action(nets, params, env_state.obs, goal, key, config.eval_deterministic)
             nxt = env.step(env_state, action)
-            success = success | (~finished & nxt.terminated)
+            success = success | (~finished & (nxt.reward > 0))  # reached (FetchPush never terminates)
             finished = finished | nxt.terminated | nxt.truncated
             return (nxt, finished, success), ()
 
@@ -355,7 +356,7 @@ def random_success(config: CRLConfig, num_episodes: int = 1024, seed: int = 0) -
         def step(carry, key):
             env_state, finished, success = carry
             nxt = env.step(env_state, env.spec.actions.sample(key, num_episodes))
-            success = success | (~finished & nxt.terminated)
+            success = success | (~finished & (nxt.reward > 0))  # reached (FetchPush never terminates)
             return (nxt, finished | nxt.terminated | nxt.truncated, success), ()
 
         k_reset, k_act = jax.random.split(key)
