@@ -257,12 +257,16 @@ def make_train(
         state, metrics = sgd_step(state, k_sgd)
         return state, (metrics, stats)
 
-    def update(state: TrainState) -> tuple[TrainState, dict]:
-        state, (metrics, stats) = jax.lax.scan(one, state, None, length=config.updates_per_chunk)
+    def summarise(metrics: dict, stats: dict, state: TrainState) -> dict:
+        """A chunk's metrics from its per-update ``metrics`` / ``stats`` (stacked on axis 0): means of the SGD
+        metrics, sums of the episode counts, and the counters."""
         out = {k: jnp.mean(v) for k, v in metrics.items()}
         out |= {k: jnp.sum(v) for k, v in stats.items()}
-        out |= {"updates": state.updates, "env_steps": state.env_steps}
-        return state, out
+        return out | {"updates": state.updates, "env_steps": state.env_steps}
+
+    def update(state: TrainState) -> tuple[TrainState, dict]:
+        state, (metrics, stats) = jax.lax.scan(one, state, None, length=config.updates_per_chunk)
+        return state, summarise(metrics, stats, state)
 
     if not scan_chunk(config, spec):
         # Convolutions inside lax.scan run ~30x slower on XLA's CPU backend (jax 0.10.2, DESIGN.md): for image
@@ -271,21 +275,14 @@ def make_train(
             raise ValueError("scan_updates=False (image observations) runs on one device; pass scan_updates=True "
                              "to shard it")
         step_jit = jax.jit(lambda state: one(state, None), donate_argnums=0)
-
-        @jax.jit
-        def summarise(metrics, stats, state):
-            out = {k: jnp.mean(jnp.stack(v)) for k, v in metrics.items()}
-            out |= {k: jnp.sum(jnp.stack(v)) for k, v in stats.items()}
-            return out | {"updates": state.updates, "env_steps": state.env_steps}
+        summarise_rows = jax.jit(lambda rows, state: summarise(*jax.tree.map(lambda *x: jnp.stack(x), *rows), state))
 
         def update_loop(state: TrainState) -> tuple[TrainState, dict]:
-            metrics, stats = [], []
+            rows = []  # (metrics, stats) of each update
             for _ in range(config.updates_per_chunk):
-                state, (m, st) = step_jit(state)
-                metrics.append(m)
-                stats.append(st)
-            stack = lambda rows: {k: [r[k] for r in rows] for k in rows[0]}
-            return state, summarise(stack(metrics), stack(stats), state)
+                state, row = step_jit(state)
+                rows.append(row)
+            return state, summarise_rows(rows, state)
 
         return jax.jit(init), update_loop
     # init is jitted so that no two leaves share a buffer (the env's reset aliases obs and final_obs), which

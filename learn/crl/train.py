@@ -226,16 +226,22 @@ def dataclass_from_record(cls, record: dict):
     return cls(**kwargs)
 
 
+def read_goal_space(config_file: Path, obs_shape: tuple[int, ...]):
+    """The goal space described by a ``goal_config.json`` (written by ``learn.energy.train`` and by :func:`train`)."""
+    from learn.energy import GoalModelConfig, make_goal_space
+
+    config = dataclass_from_record(GoalModelConfig, json.loads(Path(config_file).read_text()))
+    return make_goal_space(config, obs_shape)
+
+
 def load_goal_model(folder: Path, obs_shape: tuple[int, ...]):
     """``(space, params)`` of a goal model saved by ``python -m learn.energy.train`` in ``folder``."""
-    from learn.energy import GoalModelConfig, make_goal_space
     from learn.energy.train import load_params
 
     folder = Path(folder)
     if not (folder / "goal_config.json").is_file() or not (folder / "checkpoint").exists():
         raise ValueError(f"{folder} holds no goal model (goal_config.json and checkpoint/ from learn.energy.train)")
-    config = dataclass_from_record(GoalModelConfig, json.loads((folder / "goal_config.json").read_text()))
-    space = make_goal_space(config, obs_shape)
+    space = read_goal_space(folder / "goal_config.json", obs_shape)
     return space, load_params(folder / "checkpoint", space.init(jax.random.key(0)))
 
 
@@ -259,8 +265,6 @@ def make_goal_space_for(args: TrainArgs):
 def load_run(out: Path, step: int | None = None):
     """``(config, goal_space, state)`` of a run written by :func:`train` in ``out`` (its latest checkpoint, or
     ``step``), e.g. to evaluate a pretrained agent on novel rewards."""
-    from learn.energy import GoalModelConfig, make_goal_space
-
     out = Path(out).resolve()
     if not (out / "config.json").is_file():
         raise ValueError(f"{out} holds no CRL run (no config.json)")
@@ -269,8 +273,7 @@ def load_run(out: Path, step: int | None = None):
     if (out / "goal_config.json").is_file():
         from learn.crl.agent import make_env
 
-        gcfg = dataclass_from_record(GoalModelConfig, json.loads((out / "goal_config.json").read_text()))
-        goal_space = make_goal_space(gcfg, make_env(cfg, 1).spec.obs_shape)
+        goal_space = read_goal_space(out / "goal_config.json", make_env(cfg, 1).spec.obs_shape)
     init, _ = make_train(cfg, goal_space)
     manager = ocp.CheckpointManager(out / "ckpt", options=ocp.CheckpointManagerOptions(read_only=True))
     try:
@@ -317,7 +320,7 @@ def train(
     except ValueError:
         manager.close()
         raise
-    (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=1, default=str))
+    (out / "config.json").write_text(json.dumps(config_record(cfg), indent=1))
     if goal_space is not None and hasattr(goal_space, "config"):
         (out / "goal_config.json").write_text(json.dumps(dataclasses.asdict(goal_space.config), indent=1))
     writer = SummaryWriter(str(out / "tb"))
