@@ -37,7 +37,8 @@ RewardCategory = Literal["spatial", "observational", "gripper", "object"]
 
 @dataclasses.dataclass(frozen=True)
 class DiscreteActions:
-    """``n`` discrete actions, given to ``step`` as ``int32[B]``."""
+    """``n`` discrete actions, given to ``step`` as ``int32[B]``. A jitted step cannot raise: the envs clip an
+    action outside ``[0, n)`` to the nearest valid one; the Gymnasium adapter refuses it."""
 
     n: int
 
@@ -48,7 +49,8 @@ class DiscreteActions:
 
 @dataclasses.dataclass(frozen=True)
 class BoxActions:
-    """Continuous actions in ``[low, high]^dim``, given to ``step`` as ``f32[B, dim]``."""
+    """Continuous actions in ``[low, high]^dim``, given to ``step`` as ``f32[B, dim]``. A jitted step cannot raise:
+    the envs take NaN as 0 and clip the rest to the box; the Gymnasium adapter refuses both."""
 
     dim: int
     low: float = -1.0
@@ -208,3 +210,22 @@ def where_done(done: jax.Array, new, old):
         return jnp.where(mask, a, b)
 
     return jax.tree.map(select, new, old)
+
+
+def draw_where_done(draw, keys: jax.Array, done: jax.Array, width: int) -> tuple[jax.Array, jax.Array]:
+    """``draw(keys) -> (start, goal)`` (``f32[n, width]`` each) for the envs where ``done: bool[n]``; the other
+    rows are never selected (zeros). Nothing is drawn when no env is done; while at most an eighth are, only
+    theirs (gathered, drawn, scattered back); else all."""
+    n = keys.shape[0]
+    capacity = max(1, n // 8)
+    zero = jnp.zeros((n, width), jnp.float32)
+
+    def few(keys):
+        # Unused slots gather env 0 and write env 0's own draw back to row 0: the same values.
+        idx = jnp.nonzero(done, size=capacity, fill_value=0)[0]  # int32[capacity]
+        start, goal = draw(keys[idx])  # f32[capacity, width] each
+        return zero.at[idx].set(start), zero.at[idx].set(goal)
+
+    count = jnp.sum(done)
+    branch = jnp.where(count == 0, 0, jnp.where(count <= capacity, 1, 2))
+    return jax.lax.switch(branch, [lambda _: (zero, zero), few, draw], keys)

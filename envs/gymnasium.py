@@ -130,6 +130,10 @@ class VectorGoalEnv(gymnasium.vector.VectorEnv):
             return jnp.asarray(a, jnp.int32)
         if a.shape != (self.num_envs, actions_spec.dim):
             raise ValueError(f"actions must have shape ({self.num_envs}, {actions_spec.dim}), got {a.shape}")
+        if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+            raise ValueError(f"actions must be real numbers, got {a.dtype}")
+        if not np.isfinite(a).all() or np.any((a < actions_spec.low) | (a > actions_spec.high)):
+            raise ValueError(f"actions must be finite and in [{actions_spec.low}, {actions_spec.high}], got {a}")
         return jnp.asarray(a, jnp.float32)
 
     # ----------------------------------------------------------------------------------------------- API

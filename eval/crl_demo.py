@@ -19,8 +19,9 @@ from learn.crl.run import TrainArgs, train
 class CRLDemoConfig:
     """Budgets of the demo's pretraining and novel-reward runs (the same for every agent)."""
 
-    max_wall_s: float = 60.0
-    """Pretraining wall time per agent."""
+    pretrain_env_steps: int = 384_000
+    """Pretraining env steps per agent (6,000 updates of 64 at the ``cpu-small`` preset): the same experience and
+    the same number of updates for every agent, however fast its goal space runs."""
     latent_goals: GoalMode = "latent_sequence"
     """How the latent-goal agents relabel: with single observations and with sequences encoded by their space."""
     train_goal_space: bool = False
@@ -42,9 +43,9 @@ def run_crl_demo(out: Path, spaces: dict, config: CRLDemoConfig = CRLDemoConfig(
         cfg = dataclasses.replace(base, goals=goals, goal_batch_size=config.goal_batch_size,
                                   train_goal_space=config.train_goal_space)
         shutil.rmtree(out / f"crl_{name}", ignore_errors=True)  # the demo regenerates its outputs
-        args = TrainArgs(crl=cfg, out=out / f"crl_{name}", max_wall_s=config.max_wall_s, eval_every=5,
-                         ckpt_every=50)  # fmt: skip
-        log(f"CRL pretraining ({name} goals) for {config.max_wall_s:.0f} s")
+        args = TrainArgs(crl=cfg, out=out / f"crl_{name}", total_env_steps=config.pretrain_env_steps, max_wall_s=0,
+                         eval_every=5, ckpt_every=50)  # fmt: skip
+        log(f"CRL pretraining ({name} goals) for {config.pretrain_env_steps:,} env steps")
         curve, state = train(args, gs, verbose=False, goal_params=gp)
         last = curve[-1]
         log(f"  success {last['success']:.3f} after {last['env_steps']:,} env steps, {last['wall_s']:.0f} s")

@@ -67,7 +67,7 @@ def main(argv=None) -> None:
     crl_config = CRLDemoConfig()
     if args.quick:
         novel = NovelRewardConfig(budget=2000, generator_steps=50, eval_episodes=20)
-        crl_config = CRLDemoConfig(max_wall_s=20, novel=novel)
+        crl_config = CRLDemoConfig(pretrain_env_steps=32_000, novel=novel)
     long = results[next(iter(results))]
     crl = run_crl_demo(grid, {k: long["spaces"][k] for k in ("lattice", "paper") if k in long["spaces"]}, crl_config,
                        log=console.print)  # fmt: skip

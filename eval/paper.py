@@ -19,7 +19,9 @@ last checkpoint):
 
 ``paper_run.json`` records the run's config; a folder holding another config is refused. ``--preset cpu`` fits
 this project's 2-core CPU (its budgets are in ``PRESETS`` and the README), ``--preset paper`` uses the paper's
-(A.3-A.4: for a GPU), ``--preset toy`` checks the pipeline in minutes. The JSON of reward encoding is
+(A.3-A.4: for a GPU), ``--preset toy`` checks the pipeline in minutes; ``--seeds``, ``--goal-updates`` (one number
+for every learned space) and ``--pretrain-env-steps`` change the preset's budgets (recorded in ``paper_run.json``).
+The JSON of reward encoding is
 ``{"<reward>": {"category": ..., "lattice": auc, "paper": auc, "observational": auc, "labels": ...}}``.
 """
 
@@ -110,12 +112,32 @@ def make_preset(env_name: str, name: str) -> PaperRunConfig:
                               reward_test=256, reward_generator=RewardEncodingConfig(steps=5),
                               crl=dataclasses.replace(tiny, updates_per_chunk=2), pretrain_env_steps=1,
                               seeds=2 if env_name == "gridworld" else 1,
-                              agents=("observational", "lattice") if env_name == "fetchpush" else PaperRunConfig.agents,
+                              agents=TOY_AGENTS[env_name],
                               observational_negative_feedback=env_name != "fetchpush",
                               novel=NovelRewardConfig(budget=40, episode_length=5, num_envs=8, eval_episodes=8,
                                                       generator_steps=5))  # fmt: skip
     raise ValueError(f"unknown preset {name!r}; valid choices: 'cpu', 'paper', 'toy'")
 
+
+def with_budgets(config: PaperRunConfig, seeds: int | None = None, goal_updates: int | None = None,
+                 pretrain_env_steps: int | None = None) -> PaperRunConfig:
+    """``config`` with the budgets given (``None``: kept). ``goal_updates`` sets every learned space's updates to
+    one number, so that no space gets more optimisation than another."""
+    fields = {}
+    for name, value in (("seeds", seeds), ("goal_updates", goal_updates), ("pretrain_env_steps", pretrain_env_steps)):
+        if value is not None:
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
+            fields[name] = value
+    if "goal_updates" in fields:
+        updates = fields.pop("goal_updates")
+        fields.update(lattice_updates=updates, paper_updates=updates)
+    return dataclasses.replace(config, **fields)
+
+
+TOY_AGENTS = {"gridworld": PaperRunConfig.agents, "maze": ("observational", "lattice"), "fetchpush": ("lattice",)}
+"""``--preset toy``'s agents: every agent on GridWorld; fewer on the image envs, whose agents compile for long (the
+toy preset checks the pipeline, not the comparison)."""
 
 CPU_PRESETS = {
     "gridworld": lambda: _cfg("gridworld", lattice_updates=2000, paper_updates=2000, pretrain_env_steps=1_280_000,
@@ -275,10 +297,16 @@ def main(argv=None) -> dict:
     parser.add_argument("--env", choices=sorted(envs.CONFIGS), default=envs.DEFAULT_ENV)
     parser.add_argument("--preset", default="cpu", choices=("cpu", "paper", "toy"))
     parser.add_argument("--out", type=Path, default=None, help="default: runs/paper/<env>")
+    parser.add_argument("--seeds", type=int, default=None, help="pretraining seeds per agent (default: the preset's)")
+    parser.add_argument("--goal-updates", type=int, default=None,
+                        help="updates of every learned goal space, one number for all (default: the preset's)")
+    parser.add_argument("--pretrain-env-steps", type=int, default=None,
+                        help="env steps of every agent's pretraining (default: the preset's)")
     args = parser.parse_args(argv)
 
     def run():
-        config = make_preset(args.env, args.preset)
+        config = with_budgets(make_preset(args.env, args.preset), args.seeds, args.goal_updates,
+                              args.pretrain_env_steps)
         out = args.out or Path("runs/paper") / args.env
         return PaperRun(config, out).run()
 

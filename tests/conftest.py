@@ -1,7 +1,10 @@
 """Shared test settings: the ``slow`` marker (``make test`` runs every test; ``make test-fast`` skips the slow
-ones, in under 3 minutes on a 2-core CPU), and one persistent XLA compilation cache for the whole session, so
+ones, in under 3 minutes on a 2-core CPU), one persistent XLA compilation cache for the whole session, so
 that a program compiled once (an env step inside an agent's update, say) is not compiled again for the next
-seed or the next test."""
+seed or the next test, and the groups of ``make test``'s two pytest-xdist workers (``--dist loadgroup``): a
+module's tests run in one worker, sharing its module fixtures and compiled functions, while each end-to-end
+pipeline of ``test_paper.py`` is a group of its own, started first. Most of the suite's time is XLA
+compilation, which runs on one core: two workers keep both cores busy."""
 
 from __future__ import annotations
 
@@ -9,6 +12,7 @@ import os
 import tempfile
 
 import jax
+import pytest
 
 CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "c2a-test-xla-cache"))
 jax.config.update("jax_compilation_cache_dir", CACHE)
@@ -17,3 +21,14 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "slow: takes more than about 10 s on a 2-core CPU (skipped by make test-fast)")
+
+
+PIPELINES = "test_paper.py::test_pipeline_at_toy_size"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        group = item.nodeid if PIPELINES in item.nodeid else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(group))
+    items.sort(key=lambda item: PIPELINES not in item.nodeid)  # stable: the longest groups first

@@ -96,6 +96,18 @@ def test_push_moves_block_and_it_falls_off_the_edge(env, step, reset):
     assert (np.asarray(env.rewards["block_off_table"](state)) == 1).all()
 
 
+def test_nan_and_out_of_box_actions_are_sanitised(env, step, reset):
+    """The rule of ``BoxActions``: NaN counts as 0, values beyond the box as its edge."""
+    state = reset(jax.random.key(3))
+    bad = jnp.tile(jnp.asarray([[jnp.nan, 5.0, -jnp.inf, jnp.nan]], jnp.float32), (B, 1))
+    good = jnp.tile(jnp.asarray([[0.0, 1.0, -1.0, 0.0]], jnp.float32), (B, 1))
+    a, b = step(state, bad), step(state, good)
+    for leaf_a, leaf_b in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        if jnp.issubdtype(leaf_a.dtype, jnp.floating):
+            assert np.isfinite(np.asarray(leaf_a)).all()
+            np.testing.assert_array_equal(np.asarray(leaf_a), np.asarray(leaf_b))
+
+
 def test_random_steps_no_nan_and_auto_reset(env, step, reset):
     state = reset(jax.random.key(1))
     key = jax.random.key(2)
@@ -166,7 +178,7 @@ def test_sample_states(env):
         assert np.asarray(env.rewards[f"block_region_{r}"](states)).mean() > 0.1
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(900)  # a deadlock fails it; a loaded 2-core CPU must not
 def test_no_hang_at_batch_1024():
     """MJX under vmap at B >= 512 on one device deadlocked in XLA's batched Cholesky: chunks of 256 (the
     largest allowed; the default is 64) avoid it."""
@@ -347,7 +359,7 @@ def image_reset(image_env):
     return jax.jit(image_env.reset)
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(900)  # a deadlock fails it; a loaded 2-core CPU must not
 def test_step_sharded_over_two_devices_equals_one_device(image_reset, image_step, tmp_path):
     """With two host devices the whole step (physics, Warp rendering, resets) runs per device under
     ``shard_map``: the same results as on one device."""
@@ -357,7 +369,7 @@ def test_step_sharded_over_two_devices_equals_one_device(image_reset, image_step
     out = tmp_path / "sharded.npz"
     repo = Path(__file__).resolve().parents[1]
     proc = subprocess.run([sys.executable, "-m", "tests.children.fetchpush_sharded_child", str(out)], cwd=repo,
-                          capture_output=True, text=True, timeout=230)
+                          capture_output=True, text=True, timeout=880)
     assert proc.returncode == 0, proc.stderr[-2000:]
     sharded = np.load(out)
     state = image_reset(jax.random.key(0))

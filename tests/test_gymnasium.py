@@ -234,4 +234,7 @@ def test_fetchpush_state_steps():
         if t == 3:
             for j in range(2):
                 np.testing.assert_array_equal(info["final_obs"][j]["observation"], env.unwrapped.state.final_obs[j])
+    for bad in (np.full((2, 4), np.nan), np.full((2, 4), 1.5), np.full((2, 4), -np.inf)):
+        with pytest.raises(ValueError, match=r"finite and in \[-1.0, 1.0\]"):
+            env.step(bad.astype(np.float32))
     env.close()

@@ -144,11 +144,30 @@ def step(env):
         ({"image_size": 42}, "multiple of 4"),
         ({"view_centre": 3}, "view_centre"),
         ({"episode_length": 0}, "episode_length"),
+        ({"agent_radius": 1e-5}, "sub-steps"),
     ],
 )
 def test_bad_config_raises(kwargs, match):
     with pytest.raises(ValueError, match=match):
         MazeConfig(**kwargs)
+
+
+def test_small_agent_radius_moves_in_a_loop_as_unrolled(monkeypatch):
+    """A small ``agent_radius`` (here 64 collision sub-steps) runs its sub-steps in a ``fori_loop`` (tracing stays
+    bounded: 1e-3 once took minutes to compile) and moves the agents exactly as the unrolled sub-steps do."""
+    from envs.maze_raster import env as maze_env
+
+    maze = Maze(64, MazeConfig(layout="fixed9", agent_radius=0.0078125))  # 0.25 / (0.5 * r) = 64 sub-steps
+    start = Maze(64, MazeConfig(layout="fixed9")).sample_states(jax.random.key(0), 64)
+    pos, heading = start.pos, start.heading  # f32[64, 2], f32[64]
+    action = jnp.arange(64, dtype=jnp.int32) % 6
+    looped = jax.jit(maze.move)(pos, heading, action)
+    monkeypatch.setattr(maze_env, "UNROLLED_SUBSTEPS", 64)
+    unrolled = jax.jit(maze.move)(pos, heading, action)
+    for a, b in zip(looped, unrolled):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+    assert float(jnp.abs(looped[0] - pos).max()) > 0.1  # the forward actions moved
+    assert float(maze.clearance(looped[0]).min()) >= maze.config.agent_radius - 1e-5
 
 
 def test_make_registered_and_bad_field():

@@ -1,5 +1,5 @@
 """``python -m eval.paper`` at toy size on every env: each stage's outputs in their published shapes, a finished
-stage kept on a second run, a folder of another config refused."""
+stage kept on a second run, a folder of another config refused, the budget flags."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 import envs
 from eval.criteria import CRITERIA
-from eval.paper import STAGES, PaperRun, make_preset
+from eval.paper import STAGES, PaperRun, make_preset, with_budgets
 
 
 def run_toy(env_name: str, out, **changes) -> dict:
@@ -45,16 +45,23 @@ def test_pipeline_at_toy_size(env_name, tmp_path):
     categories = {r.category for r in env.rewards.values()}
     assert set(results["novel_rewards"]["groups"]) == {f"{a} / {c}" for a in agents for c in categories}
     assert all(0.0 <= v[c] <= 1.0 for v in results["novel_rewards"]["groups"].values() for c in CRITERIA)
+    if env_name == "gridworld":  # a second run keeps every finished stage; another config is refused
+        before = {p: p.stat().st_mtime_ns for p in (tmp_path / "stages").iterdir()}
+        logs = []
+        PaperRun(make_preset(env_name, "toy"), tmp_path, log=logs.append).run()
+        assert all(f"[{stage}] finished earlier: kept" in logs for stage in STAGES)
+        assert {p: p.stat().st_mtime_ns for p in (tmp_path / "stages").iterdir()} == before
+        with pytest.raises(ValueError, match="another config .*seeds"):
+            run_toy(env_name, tmp_path, seeds=3)
 
 
-@pytest.mark.slow
-def test_finished_stages_are_kept_and_other_configs_refused(tmp_path):
-    run_toy("gridworld", tmp_path, seeds=1)
-    before = {p: p.stat().st_mtime_ns for p in (tmp_path / "stages").iterdir()}
-    logs = []
-    config = dataclasses.replace(make_preset("gridworld", "toy"), seeds=1)
-    PaperRun(config, tmp_path, log=logs.append).run()
-    assert all(f"[{stage}] finished earlier: kept" in logs for stage in STAGES)
-    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "stages").iterdir()} == before
-    with pytest.raises(ValueError, match="another config .*seeds"):
-        run_toy("gridworld", tmp_path, seeds=2)
+
+def test_budget_flags_set_every_space_alike_and_refuse_bad_values():
+    base = make_preset("maze", "cpu")
+    config = with_budgets(base, seeds=1, goal_updates=300, pretrain_env_steps=250_000)
+    assert (config.seeds, config.lattice_updates, config.paper_updates, config.pretrain_env_steps) == (
+        1, 300, 300, 250_000)  # fmt: skip
+    assert with_budgets(base) == base
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="--seeds must be a positive integer"):
+            with_budgets(base, seeds=bad)

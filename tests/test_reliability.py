@@ -104,3 +104,32 @@ def test_unwritable_output_is_found_before_the_work(tmp_path):
     blocked.write_text("")
     with pytest.raises(ValueError, match="cannot write into the output folder"):
         check_writable(blocked / "out")
+
+
+@pytest.mark.parametrize(
+    "name, fields, match",
+    [
+        ("gridworld", {"terminate_at_goal": "no"}, "terminate_at_goal must be True or False"),
+        ("maze", {"terminate_at_goal": 0}, "terminate_at_goal must be True or False"),
+        ("fetchpush", {"terminate_at_goal": "yes"}, "terminate_at_goal must be True or False"),
+        ("gridworld", {"episode_length": True}, "episode_length must be an int"),
+        ("fetchpush", {"episode_length": True}, "episode_length must be an int"),
+        ("gridworld", {"layout": 123}, "unknown layout 123"),
+        ("gridworld", {"max_range": float("inf")}, "max_range must be finite"),
+        ("maze", {"seed": -1}, "seed must be >= 0"),
+    ],
+)
+def test_env_config_fields_are_checked(name, fields, match):
+    with pytest.raises(ValueError, match=match):
+        envs.make(name, num_envs=2, **fields)
+
+
+def test_numpy_integers_are_taken_as_ints_and_sample_sizes_checked():
+    import numpy as np
+
+    grid = envs.make("gridworld", num_envs=2, episode_length=np.int64(30))
+    maze = envs.make("maze", num_envs=2, size=np.int64(9))
+    assert type(grid.config.episode_length) is int and grid.config.episode_length == 30
+    assert type(maze.config.size) is int and maze.config == envs.make("maze", num_envs=2).config
+    with pytest.raises(ValueError, match="n must be a positive int, got -1"):
+        grid.sample_states(jax.random.key(0), -1)

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.checks import check_choice, check_positive
+from envs.checks import check_bool, check_choice, check_positive, check_positive_int, set_field
 from envs.core import BoxActions, Env, EnvSpec, NovelReward, TopDown, where_done
 from envs.fetchpush_brax import scene as S
 from envs.fetchpush_brax.rewards import make_rewards
@@ -93,9 +93,8 @@ class FetchPushConfig:
         check_choice("obs_type", self.obs_type, ("image", "state"))
         check_choice("render_impl", self.render_impl, ("warp", "reference"))
         for name in ("image_size", "episode_length", "n_substeps", "chunk_size"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+            set_field(self, name, check_positive_int(name, getattr(self, name)))
+        set_field(self, "terminate_at_goal", check_bool("terminate_at_goal", self.terminate_at_goal))
         if self.image_size < 8:
             raise ValueError(f"image_size must be an int >= 8, got {self.image_size!r}")
         if self.chunk_size > 256:
@@ -424,7 +423,8 @@ class FetchPush(Env):
     def _step_local(self, state: FetchPushState, action: jax.Array) -> FetchPushState:
         """``step`` on a share of the batch (all of it on one device): ``action: f32[n, 4]``."""
         n = action.shape[0]
-        action = jnp.clip(action.astype(jnp.float32), -1.0, 1.0)
+        # A jitted step cannot raise: NaN counts as 0, the rest is clipped to the box (BoxActions' rule).
+        action = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32), nan=0.0), -1.0, 1.0)
         target = jnp.clip(
             state.target + ACTION_SCALE * action[:, :3], jnp.asarray(WORKSPACE_LO), jnp.asarray(WORKSPACE_HI)
         )  # f32[n, 3]
@@ -467,6 +467,7 @@ class FetchPush(Env):
         0.1 m around it), ``z`` uniform in ``[0.42, 0.6]``; block ``x, y`` uniform over the same area (so some
         off the table), resting on the table top or, off it, on the floor, with a uniform yaw. Each observed
         (rendered for images); the goals are those of fresh episodes."""
+        n = check_positive_int("n", n)
         if not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive int, got {n!r}")
         k1, k2 = jax.random.split(key)

@@ -24,8 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.checks import check_choice, check_positive, check_positive_int
-from envs.core import DiscreteActions, Env, EnvSpec, NovelReward, ProbeWorld, TopDown, where_done
+from envs.checks import check_bool, check_choice, check_positive, check_positive_int, set_field
+from envs.core import DiscreteActions, Env, EnvSpec, NovelReward, ProbeWorld, TopDown, draw_where_done, where_done
 from envs.gridworld_warp import reference
 from envs.gridworld_warp.layouts import LAYOUTS, Layout, make_layout
 from envs.gridworld_warp.render import lidar as warp_lidar
@@ -59,14 +59,13 @@ class GridWorldConfig:
     """False: episodes only end by truncation (fixed-length episodes, as for novel rewards); reward stays 0."""
 
     def __post_init__(self):
-        if "\n" not in self.layout:
+        if not isinstance(self.layout, str) or "\n" not in self.layout:
             check_choice("layout", self.layout, tuple(LAYOUTS))
-        if not isinstance(self.num_rays, int) or self.num_rays < 1:
-            raise ValueError(f"num_rays must be a positive int, got {self.num_rays!r}")
-        check_positive("max_range", self.max_range)
-        if not isinstance(self.episode_length, int) or self.episode_length < 1:
-            raise ValueError(f"episode_length must be a positive int, got {self.episode_length!r}")
+        for name in ("num_rays", "episode_length"):
+            set_field(self, name, check_positive_int(name, getattr(self, name)))
+        set_field(self, "max_range", check_positive("max_range", self.max_range))
         check_choice("lidar_impl", self.lidar_impl, tuple(LIDAR_IMPLS))
+        set_field(self, "terminate_at_goal", check_bool("terminate_at_goal", self.terminate_at_goal))
 
 
 @struct.dataclass
@@ -174,24 +173,6 @@ class GridWorld(Env):
         start, goal = jax.vmap(lambda k: self._random_cells(k, 1))(keys)  # f32[n, 1, 2] each
         return start[:, 0], goal[:, 0]
 
-    def _draw_done(self, keys: jax.Array, done: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """:meth:`_draw_cells` for the envs where ``done: bool[n]``; the other rows are never selected (zeros).
-        Nothing is drawn when no env is done; while at most an eighth are, only theirs (gathered, drawn,
-        scattered back); else all."""
-        n = keys.shape[0]
-        capacity = max(1, n // 8)
-        zero = jnp.zeros((n, 2), jnp.float32)
-
-        def few(keys):
-            # Unused slots gather env 0 and write env 0's own draw back to row 0: the same values.
-            idx = jnp.nonzero(done, size=capacity, fill_value=0)[0]  # int32[capacity]
-            start, goal = self._draw_cells(keys[idx])  # f32[capacity, 2] each
-            return zero.at[idx].set(start), zero.at[idx].set(goal)
-
-        count = jnp.sum(done)
-        branch = jnp.where(count == 0, 0, jnp.where(count <= capacity, 1, 2))
-        return jax.lax.switch(branch, [lambda _: (zero, zero), few, self._draw_cells], keys)
-
     def _episodes(self, keys, start, goal, obs, goal_obs) -> GridWorldState:
         """The first state of new episodes."""
         n = start.shape[0]
@@ -240,7 +221,7 @@ class GridWorld(Env):
 
         split = jax.vmap(jax.random.split)(state.key)  # key[B, 2]: every env's key moves on each step
         keys = split[:, 0]
-        start, goal = self._draw_done(split[:, 1], done)  # the next episodes' cells, where done
+        start, goal = draw_where_done(self._draw_cells, split[:, 1], done, 2)  # the next episodes' cells, where done
         # One call: the observations come selected already (the next episode's where done).
         obs, final_obs, goal_obs = self._observe_step(
             self._walls, pos, start, goal, done, state.goal, self.config.num_rays, self.config.max_range
@@ -288,6 +269,7 @@ class GridWorld(Env):
 
     def sample_states(self, key: jax.Array, n: int) -> GridWorldState:
         """``n`` states with the agent on free cells drawn uniformly, independent of any policy."""
+        n = check_positive_int("n", n)
         return self._new_episodes(jax.random.split(key, n))
 
     # ---------------------------------------------------------------------------------------------- helpers

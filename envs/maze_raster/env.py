@@ -33,8 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs.checks import check_choice, check_positive, check_positive_int
-from envs.core import DiscreteActions, Env, EnvSpec, NovelReward, ProbeWorld, TopDown, where_done
+from envs.checks import check_bool, check_choice, check_int, check_positive, check_positive_int, set_field
+from envs.core import DiscreteActions, Env, EnvSpec, NovelReward, ProbeWorld, TopDown, draw_where_done, where_done
 from envs.maze_raster import reference
 from envs.maze_raster import render as warp_render
 from envs.maze_raster.layouts import LAYOUTS, MazeLayout, make_layout
@@ -51,6 +51,10 @@ FORWARD = np.array([0, 1, 0, 0, 1, 1], np.float32)
 NEIGHBOURS = tuple((dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1))
 SAMPLE_TRIES = 16
 """Candidate positions drawn per sampled pose (rejection sampling of the free region)."""
+UNROLLED_SUBSTEPS = 8
+"""Collision sub-steps per move unrolled in the step; more run as a ``fori_loop``."""
+MAX_SUBSTEPS = 4096
+"""The most sub-steps a move may take (``move_step / (0.5 * agent_radius)``): beyond, the config is refused."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,9 +91,9 @@ class MazeConfig:
         if self.layout is not None and (not isinstance(self.layout, str) or "\n" not in self.layout):
             check_choice("layout", self.layout, (None, *LAYOUTS))
         for name in ("size", "num_rooms", "image_size", "episode_length", "view_centre"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+            set_field(self, name, check_positive_int(name, getattr(self, name)))
+        set_field(self, "seed", check_int("seed", self.seed, 0))
+        set_field(self, "terminate_at_goal", check_bool("terminate_at_goal", self.terminate_at_goal))
         if self.layout is None and (self.size < 7 or self.size % 2 == 0):
             raise ValueError(f"size must be an odd int >= 7, got {self.size!r}")
         if self.image_size < 8 or self.image_size % 2:
@@ -103,6 +107,10 @@ class MazeConfig:
             raise ValueError(f"agent_radius must be below 0.5 (half a corridor), got {self.agent_radius!r}")
         for name in ("move_step", "turn_step", "goal_radius", "goal_heading_tol", "look_wall_distance"):
             check_positive(name, getattr(self, name))
+        if self.move_step / (0.5 * self.agent_radius) > MAX_SUBSTEPS:
+            raise ValueError(f"move_step / agent_radius must be at most {MAX_SUBSTEPS // 2} (collision sub-steps of "
+                             f"half a radius each), got move_step={self.move_step!r}, "
+                             f"agent_radius={self.agent_radius!r}")
         if self.view_centre % 2 or self.view_centre > self.image_size:
             raise ValueError(f"view_centre must be even and at most image_size, got {self.view_centre!r}")
         check_choice("render_impl", self.render_impl, tuple(RENDER_IMPLS))
@@ -292,8 +300,11 @@ class Maze(Env):
         step = jnp.asarray(FORWARD)[action] * jnp.float32(self.config.move_step / num_sub)  # f32[N]
         dx, dy = jnp.cos(heading) * step, jnp.sin(heading) * step  # f32[N] each
         x, y = pos[:, 0], pos[:, 1]
-        for _ in range(num_sub):
-            x, y = self._push_out(x + dx, y + dy)
+        if num_sub <= UNROLLED_SUBSTEPS:  # the default's 3: unrolled
+            for _ in range(num_sub):
+                x, y = self._push_out(x + dx, y + dy)
+        else:  # a small agent_radius: a loop inside the jit, so tracing and compiling stay bounded
+            x, y = jax.lax.fori_loop(0, num_sub, lambda _, xy: self._push_out(xy[0] + dx, xy[1] + dy), (x, y))
         return jnp.stack([x, y], axis=1), heading
 
     def render(self, pos: jax.Array, heading: jax.Array) -> jax.Array:
@@ -332,24 +343,6 @@ class Maze(Env):
         u = jax.vmap(lambda k: jax.random.uniform(k, (2, width)))(keys)  # f32[n, 2, width]
         poses = self._poses_from_uniform(u.reshape(-1, width)).reshape(-1, 2, 3)  # f32[n, 2, 3]
         return poses[:, 0], poses[:, 1]
-
-    def _draw_done(self, keys: jax.Array, done: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """:meth:`_draw_poses` for the envs where ``done: bool[n]``; the other rows are never selected (zeros).
-        Nothing is drawn when no env is done; while at most an eighth are, only theirs (gathered, drawn,
-        scattered back); else all."""
-        n = keys.shape[0]
-        capacity = max(1, n // 8)
-        zero = jnp.zeros((n, 3), jnp.float32)
-
-        def few(keys):
-            # Unused slots gather env 0 and write env 0's own draw back to row 0: the same values.
-            idx = jnp.nonzero(done, size=capacity, fill_value=0)[0]  # int32[capacity]
-            start, goal = self._draw_poses(keys[idx])  # f32[capacity, 3] each
-            return zero.at[idx].set(start), zero.at[idx].set(goal)
-
-        count = jnp.sum(done)
-        branch = jnp.where(count == 0, 0, jnp.where(count <= capacity, 1, 2))
-        return jax.lax.switch(branch, [lambda _: (zero, zero), few, self._draw_poses], keys)
 
     def _episodes(self, keys, start, goal, obs, goal_obs) -> MazeState:
         """The first state of new episodes from ``start``, ``goal``: ``f32[n, 3]`` poses and their images."""
@@ -402,7 +395,7 @@ class Maze(Env):
 
         split = jax.vmap(jax.random.split)(state.key)  # key[B, 2]: every env's key moves on each step
         keys = split[:, 0]
-        start, goal = self._draw_done(split[:, 1], done)  # the next episodes' poses, where done
+        start, goal = draw_where_done(self._draw_poses, split[:, 1], done, 3)  # the next episodes' poses, where done
         pose = jnp.concatenate([pos, heading[:, None]], axis=1)  # f32[B, 3]
         # The images come selected already (the next episode's where done): only the poses are selected here.
         obs, final_obs, goal_obs = self._render_step(self.scene, pose, start, goal, done, state.goal)
@@ -430,4 +423,5 @@ class Maze(Env):
 
     def sample_states(self, key: jax.Array, n: int) -> MazeState:
         """``n`` states with poses uniform over the free region and headings, independent of any policy."""
+        n = check_positive_int("n", n)
         return self._new_episodes(jax.random.split(key, n))
