@@ -24,7 +24,9 @@ from learn.metrics import roc_auc
 
 
 @functools.cache
-def _jitted_encoder(space, config: RewardEncodingConfig):
+def jitted_encoder(space, config: RewardEncodingConfig):
+    """``encode(params, goals, rewards, key) -> f32[G]``: :func:`learn.goals.encode_reward` jitted once per space
+    and config."""
     return jax.jit(lambda params, goals, rewards, key: encode_reward(space, params, goals, rewards, key, config)[0])
 
 
@@ -50,7 +52,7 @@ def reward_encoding(env, spaces: dict, key, num_train: int = 20000, num_test: in
         xy = np.asarray(env.reward_xy(test_states, reward))
         for name, (space, params, cfg) in spaces.items():
             g_train, g_test = goals[name]
-            target = _jitted_encoder(space, cfg or config)(params, g_train, r_train, jax.random.fold_in(k_enc, 0))
+            target = jitted_encoder(space, cfg or config)(params, g_train, r_train, jax.random.fold_in(k_enc, 0))
             s = np.asarray(_jitted_score(space)(params, g_test, target))
             # A reward constant over the held-out states (e.g. the only room of a one-room map) has no AUC.
             row[name] = roc_auc(s, r_test) if 0 < r_test.sum() < len(r_test) else None

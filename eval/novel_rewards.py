@@ -61,19 +61,20 @@ def episode_env(env_config, num_envs: int, episode_length: int):
 
 
 @functools.lru_cache(maxsize=16)
-def episode_runner(env_config, num_envs: int, episode_length: int, space):
+def episode_runner(env_config, num_envs: int, episode_length: int, space, rewards: tuple | None = None):
     """``(env, run)``: :func:`episode_env` and its jitted :func:`make_episodes`, cached so that every agent of one
-    env and goal space (the lattice's join and generator entries, every pretraining seed) shares one compile."""
+    env and goal space (the lattice's join and generator entries, every pretraining seed) shares one compile.
+    ``rewards``: the rewards recorded (``NovelReward`` entries; default the env's library)."""
     env = episode_env(env_config, num_envs, episode_length)
-    return env, make_episodes(env, space, episode_length)
+    return env, make_episodes(env, space, episode_length, rewards)
 
 
-def make_episodes(env, space, episode_length: int):
+def make_episodes(env, space, episode_length: int, rewards=None):
     """A jitted ``(agent, space_params, goal f32[G], key) -> (goals f32[T, B, G], rewards f32[T, B, K])``: one
     episode of ``episode_length`` steps per env from random starts, ``agent`` conditioned on ``goal`` (a goal of
-    ``space``); ``goals`` are the reached observations' goals in ``space`` and ``rewards`` every reward of the
-    library (in ``env.rewards`` order) at each reached state."""
-    rewards = list(env.rewards.values())
+    ``space``); ``goals`` are the reached observations' goals in ``space`` and ``rewards`` every reward of
+    ``rewards`` (default the library, in ``env.rewards`` order) at each reached state."""
+    rewards = list(env.rewards.values() if rewards is None else rewards)
 
     def run(agent: Agent, space_params, goal, key):
         policy = agent.policy(agent.goals.from_space(goal, env.spec.obs_shape))

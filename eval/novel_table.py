@@ -84,13 +84,16 @@ def novel_reward_table(agents: dict, out: Path, config: NovelRewardConfig = Nove
     return {"table": table, "groups": groups, "raw_groups": raw}
 
 
-def markdown(table: dict, groups: dict, raw: dict, agents: list[str]) -> str:
-    """Per-group means (normalised as the paper's star plot, then raw), then every reward's criteria as ``mean
-    [lo, hi]`` per agent."""
+def markdown(table: dict, groups: dict | None, raw: dict, agents: list[str]) -> str:
+    """Per-group means (normalised as the paper's star plot, unless ``groups`` is ``None``, then raw), then every
+    reward's criteria as ``mean [lo, hi]`` per agent."""
     head = ["| group | " + " | ".join(CRITERIA) + " |", "|---|" + "---|" * len(CRITERIA)]
-    lines = ["Group means, min-max normalised over all rewards and agents (paper A.4):", ""] + head
-    lines += [f"| {g} | " + " | ".join(f"{row[c]:.3f}" for c in CRITERIA) + " |" for g, row in groups.items()]
-    lines += ["", "Group means of the raw criteria:", ""] + head
+    lines = []
+    if groups is not None:
+        lines += ["Group means, min-max normalised over all rewards and agents (paper A.4):", ""] + head
+        lines += [f"| {g} | " + " | ".join(f"{row[c]:.3f}" for c in CRITERIA) + " |" for g, row in groups.items()]
+        lines += [""]
+    lines += ["Group means of the raw criteria:", ""] + head
     lines += [f"| {g} | " + " | ".join(f"{row[c]:.3f}" for c in CRITERIA) + " |" for g, row in raw.items()]
     lines += ["", "| reward | category | agent | " + " | ".join(CRITERIA) + " |",
               "|---|---|---|" + "---|" * len(CRITERIA)]  # fmt: skip

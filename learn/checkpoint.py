@@ -141,13 +141,15 @@ def save_checkpoint(manager, step: int, state, record: dict, wall_s: float, curv
                  force=True)  # fmt: skip
 
 
-def restore_checkpoint(manager, step: int, like, record: dict):
+def restore_checkpoint(manager, step: int, like, record: dict, normalise=None):
     """The state and metadata (``wall_s``, ``curve``, ``config``, ``sha256``) of checkpoint ``step``.
 
     ``like`` gives the state's structure (``jax.eval_shape`` of an ``init`` is enough); ``record`` is the current
-    config's record, which the checkpoint's must equal. Raises ``ValueError`` naming the checkpoint's path when it
-    cannot be read (a file truncated or missing), when its arrays do not match the checksum saved with them, or
-    when it was written with another config; nothing is changed on disk.
+    config's record, which the checkpoint's must equal (after ``normalise(saved record)`` where given: e.g. the
+    record rebuilt through its config class, so that a field added since, at its default, is no difference).
+    Raises ``ValueError`` naming the checkpoint's path when it cannot be read (a file truncated or missing), when
+    its arrays do not match the checksum saved with them, or when it was written with another config; nothing is
+    changed on disk.
     """
     ocp = _ocp()
     path = Path(manager.directory) / str(step)
@@ -162,7 +164,7 @@ def restore_checkpoint(manager, step: int, like, record: dict):
     if not isinstance(meta, dict) or not {"config", "sha256", "wall_s", "curve"} <= set(meta):
         raise ValueError(f"checkpoint {path} has no complete metadata (its meta/ is missing or was written by an "
                          f"older version); {hint}")
-    differ = differences(meta["config"], record)
+    differ = differences(meta["config"] if normalise is None else normalise(meta["config"]), record)
     if differ:
         raise ValueError(f"checkpoint {path} is from another config (fields differing: {', '.join(differ)}); "
                          f"{hint}")

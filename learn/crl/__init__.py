@@ -1,9 +1,10 @@
 """Contrastive RL (Eysenbach et al. 2022, stabilised as in Zheng et al. 2024) with abstract hindsight relabeling.
 
 File roles (as in brax and JaxGCRL): ``config.py`` (configs and presets), ``networks.py`` (modules and
-parameters), ``losses.py`` (objectives), ``buffer.py`` (replay and relabeling), ``agent.py`` (the ``Agent`` that
-acts), ``train.py`` (``make_train(config, goal_space=None) -> (init, update)``, evaluation), ``run.py`` (the CLI
-``python -m learn.crl.train`` and its loop: progress, checkpoints, resume), ``sharding.py`` (data parallel).
+parameters), ``losses.py`` (objectives), ``buffer.py`` (replay and relabeling), ``abstract.py`` (abstract
+hindsight goals and the in-batch negatives they satisfy), ``agent.py`` (the ``Agent`` that acts), ``train.py``
+(``make_train(config, goal_space=None) -> (init, update)``, evaluation), ``run.py`` (the CLI ``python -m
+learn.crl.train`` and its loop: progress, checkpoints, resume), ``sharding.py`` (data parallel).
 """
 
 from learn.crl.agent import Agent

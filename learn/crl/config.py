@@ -18,15 +18,20 @@ from envs.checks import check_positive as _positive
 from envs.checks import check_positive_int as _positive_int
 from learn.goals.labels import LABELS, Labels
 
-GoalMode = Literal["observational", "latent_single", "latent_sequence"]
+GoalMode = Literal["observational", "latent_single", "latent_sequence", "latent_abstract"]
 """Which goals the agent is conditioned on and relabels with.
 
 ``observational``: raw observations (the env's ``goal``; future single observations in hindsight), no goal
 space. ``latent_single``: the goal space's encoding of one observation (a length-1 sequence).
 ``latent_sequence``: as ``latent_single``, and a fraction of the relabeled goals are encodings of future
-sequences of random length from the same episode.
+sequences of random length from the same episode. ``latent_abstract``: a fraction ``abstract_fraction`` of the
+relabeled goals are the goal space's ``join`` of a set that holds the future state reached and other states
+(``abstract_sets``: more future states of the same episode, reached states of other rows of the batch, or both);
+in-batch negatives whose reached state satisfies a row's goal are masked out of the InfoNCE
+(``mask_satisfied``; ``learn/crl/abstract.py``).
 """
-GOAL_MODES = ("observational", "latent_single", "latent_sequence")
+GOAL_MODES = ("observational", "latent_single", "latent_sequence", "latent_abstract")
+ABSTRACT_SETS = ("trajectory", "batch", "both")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,6 +137,22 @@ class CRLConfig:
     """``latent_sequence``: relabeled sequences have a length drawn uniformly from 1..max_seq_len."""
     seq_fraction: float = 0.5
     """``latent_sequence``: fraction of each batch relabeled with a sequence (the rest: single observations)."""
+    abstract_fraction: float = 0.5
+    """``latent_abstract``: fraction of each batch relabeled with an abstract goal (a join; the rest: the single
+    future observation)."""
+    abstract_sets: Literal["trajectory", "batch", "both"] = "both"
+    """``latent_abstract``: what an abstract goal's set holds besides the future state reached: the next future
+    states of the same episode (``trajectory``: a sequence of length uniform in 1..max_seq_len), the reached
+    states of 1..abstract_others other rows of the batch (``batch``: other episodes, anywhere), or both."""
+    abstract_others: int = 3
+    """``latent_abstract`` with ``batch`` or ``both`` sets: at most this many other rows' reached states join a
+    set (uniform in 1..abstract_others)."""
+    mask_satisfied: bool = True
+    """``latent_abstract``: leave out of the InfoNCE denominators every in-batch negative ``(i, j)`` whose reached
+    state satisfies goal ``j`` (``E(g_reached_i, g_j) >= satisfied_energy``): it is a positive, not a negative."""
+    satisfied_energy: float = 0.99
+    """Energy at or above which a reached state counts as satisfying a goal (the lattice: exactly 1 for every
+    state of the joined set)."""
     train_goal_space: bool = True
     """Goal-space modes: train the goal space jointly in every update (paper A.4), else keep it fixed (e.g. as
     pretrained on diverse data), so the goals the agent is conditioned on do not move."""
@@ -183,6 +204,14 @@ class CRLConfig:
             raise ValueError(f"explore_epsilon must be in [0, 1], got {self.explore_epsilon!r}")
         if not 0.0 <= self.seq_fraction <= 1.0:
             raise ValueError(f"seq_fraction must be in [0, 1], got {self.seq_fraction!r}")
+        if not 0.0 <= self.abstract_fraction <= 1.0:
+            raise ValueError(f"abstract_fraction must be in [0, 1], got {self.abstract_fraction!r}")
+        _choice("abstract_sets", self.abstract_sets, ABSTRACT_SETS)
+        _positive_int("abstract_others", self.abstract_others)
+        if not isinstance(self.mask_satisfied, bool):
+            raise ValueError(f"mask_satisfied must be a bool, got {self.mask_satisfied!r}")
+        if not 0.0 < self.satisfied_energy <= 1.0:
+            raise ValueError(f"satisfied_energy must be in (0, 1], got {self.satisfied_energy!r}")
 
     @property
     def env_name(self) -> str:

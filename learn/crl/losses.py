@@ -26,35 +26,55 @@ from learn.crl.networks import (
 )
 
 
-def critic_loss(nets: Nets, critic, params: CRLParams, obs, action, goal, loss: LossConfig):
-    """Forward InfoNCE over the batch (row ``i``'s positive is goal ``i``) plus ``penalty * lse^2``.
+def infonce(logits: jax.Array, contrastive: str, exclude: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """InfoNCE of ``logits: f32[B, B]`` (row: ``(s, a)``, column: goal; the positives on the diagonal) and the
+    log-normaliser the logsumexp penalty squares, ``f32[B]``.
+
+    ``contrastive``: ``fwd`` (softmax over goals per row), ``bwd`` (over rows per goal) or ``sym`` (their mean).
+    ``exclude: bool[B, B]`` (off-diagonal): pairs left out of every denominator (negatives that are positives,
+    such as a row whose reached state satisfies another row's abstract goal); ``None``: none.
+    """
+    diag = jnp.diagonal(logits)  # f32[B]
+    if exclude is not None:
+        logits = jnp.where(exclude & ~jnp.eye(logits.shape[0], dtype=bool), -jnp.inf, logits)
+    lse = jax.nn.logsumexp(logits, axis=1)  # f32[B]: over goals, per (s, a)
+    lse_bwd = jax.nn.logsumexp(logits, axis=0)  # f32[B]: over (s, a), per goal
+    if contrastive == "fwd":
+        return -jnp.mean(diag - lse), lse
+    if contrastive == "bwd":
+        return -jnp.mean(diag - lse_bwd), lse_bwd
+    return -0.5 * (jnp.mean(diag - lse) + jnp.mean(diag - lse_bwd)), lse
+
+
+def critic_loss(nets: Nets, critic, params: CRLParams, obs, action, goal, loss: LossConfig,
+                exclude: jax.Array | None = None):  # fmt: skip
+    """InfoNCE over the batch (row ``i``'s positive is goal ``i``; :func:`infonce`) plus ``penalty * lse^2``.
 
     ``critic = (encoder, sa, goal)`` parameters (differentiated; the shared features train through this loss
     only); ``params`` gives the rest (goal statistics). ``obs: f32[B, *obs]``, ``action: int32[B] | f32[B, A]``
-    (the stored action), ``goal: f32[B, *goal]``. Returns the scalar loss and metrics.
+    (the stored action), ``goal: f32[B, *goal]``; ``exclude: bool[B, B]``: in-batch pairs that are not negatives
+    (``learn.crl.abstract.satisfied_negatives``), left out of the denominators, the accuracy and ``logits_neg``.
+    Returns the scalar loss and metrics.
     """
     encoder, sa, goal_net = critic
     phi = nets.sa.apply(sa, features(nets, encoder, obs), action_features(nets.actions, action))  # f32[B, K]
     psi = nets.goal.apply(goal_net, goal_features(nets, params, goal, encoder))  # f32[B, K]
     logits = pairwise_energy(phi, psi, nets.energy)  # f32[B, B]
-    diag = jnp.diagonal(logits)  # f32[B]
-    lse = jax.nn.logsumexp(logits, axis=1)  # f32[B]: over goals, per (s, a)
-    lse_bwd = jax.nn.logsumexp(logits, axis=0)  # f32[B]: over (s, a), per goal
-    if loss.contrastive == "fwd":
-        infonce = -jnp.mean(diag - lse)
-    elif loss.contrastive == "bwd":
-        infonce, lse = -jnp.mean(diag - lse_bwd), lse_bwd
-    else:
-        infonce = -0.5 * (jnp.mean(diag - lse) + jnp.mean(diag - lse_bwd))
+    value, lse = infonce(logits, loss.contrastive, exclude)
     penalty = loss.logsumexp_penalty * jnp.mean(lse**2)
-    eye = jnp.eye(logits.shape[0], dtype=bool)
+    b = logits.shape[0]
+    eye = jnp.eye(b, dtype=bool)
+    negative = ~eye if exclude is None else ~eye & ~exclude  # bool[B, B]
+    ranked = jnp.where(negative | eye, logits, -jnp.inf)  # f32[B, B]: excluded pairs cannot beat the positive
     metrics = {
-        "critic_infonce": infonce,
-        "critic_accuracy": jnp.mean(jnp.argmax(logits, axis=1) == jnp.arange(logits.shape[0])),
-        "logits_pos": jnp.mean(diag),
-        "logits_neg": jnp.sum(jnp.where(eye, 0.0, logits)) / jnp.maximum(logits.size - logits.shape[0], 1),
+        "critic_infonce": value,
+        "critic_accuracy": jnp.mean(jnp.argmax(ranked, axis=1) == jnp.arange(b)),
+        "logits_pos": jnp.mean(jnp.diagonal(logits)),
+        "logits_neg": jnp.sum(jnp.where(negative, logits, 0.0)) / jnp.maximum(jnp.sum(negative), 1),
     }
-    return infonce + penalty, metrics
+    if exclude is not None:
+        metrics["excluded_negatives"] = jnp.sum(exclude & ~eye) / jnp.maximum(b * (b - 1), 1)
+    return value + penalty, metrics
 
 
 def kl_to_uniform(logits: jax.Array) -> jax.Array:

@@ -4,7 +4,9 @@ The CLI and the loop around training (``python -m learn.crl.train`` runs :func:`
 ``update`` (``learn/crl/train.py: make_train``) does the work; this loop around it shows a rich progress
 bar (goal success, losses), writes TensorBoard scalars, evaluates goal-reaching success on fresh episodes every
 ``eval_every`` chunks, saves orbax checkpoints every ``ckpt_every`` chunks and at the end, and writes
-``pretrain.json``: ``[{"env_steps", "wall_s", "success"}, ...]``.
+``pretrain.json``: ``[{"env_steps", "wall_s", "success"}, ...]``, with ``"abstract_success"`` (reaching random
+abstract goals, ``make_abstract_evaluate``) where ``--abstract-eval-episodes`` asks for it (by default in
+``latent_abstract`` runs).
 
 ``--resume`` continues from the latest checkpoint: the whole ``TrainState`` (PRNG keys included) comes back, and
 the evaluation keys and the eval / checkpoint schedule follow the state's update count, so a run killed at any
@@ -36,7 +38,7 @@ from learn.checkpoint import open_manager, restore_checkpoint, save_checkpoint
 from learn.cli import check_writable, run_cli
 from learn.crl.config import PRESET_BUDGETS, PRESET_NAMES, CRLConfig, preset
 from learn.crl.sharding import make_mesh
-from learn.crl.train import Trainer, TrainState, env_steps, make_evaluate, random_success
+from learn.crl.train import Trainer, TrainState, env_steps, make_abstract_evaluate, make_evaluate, random_success
 from learn.distributed import barrier, initialize, is_main, place, to_host
 from learn.goals import LatticeConfig, make_goal_space
 from learn.goals.base import GoalSpace
@@ -62,6 +64,10 @@ class TrainArgs:
     eval_every: int = 2
     """Evaluate every this many chunks (``updates_per_chunk`` SGD steps each)."""
     eval_episodes: int = 256
+    abstract_eval_episodes: int | None = None
+    """Episodes of the abstract-goal evaluation at each evaluation (random regions of diverse states, the join of
+    their goals; ``learn.crl.train.make_abstract_evaluate``), logged as ``abstract_success``; ``None``:
+    ``eval_episodes`` in ``latent_abstract`` runs, none otherwise; 0: none."""
     ckpt_every: int = 20
     """Checkpoint every this many chunks (and at the end)."""
     resume: bool = False
@@ -84,6 +90,9 @@ class TrainArgs:
     def __post_init__(self):
         for name in ("total_env_steps", "eval_every", "eval_episodes", "ckpt_every"):
             set_field(self, name, check_positive_int(name, getattr(self, name)))
+        if self.abstract_eval_episodes is not None:
+            episodes = check_int("abstract_eval_episodes", self.abstract_eval_episodes, 0)
+            set_field(self, "abstract_eval_episodes", episodes)
         set_field(self, "max_wall_s", check_float("max_wall_s", self.max_wall_s, 0.0))
         set_field(self, "target_success", check_fraction("target_success", self.target_success))
         set_field(self, "resume", check_bool("resume", self.resume))
@@ -103,12 +112,22 @@ def make_goal_space_for(args: TrainArgs) -> tuple[GoalSpace | None, object]:
     cfg = args.crl
     if cfg.goals == "observational":
         if args.goal_model is not None:
-            raise ValueError("--goal-model needs latent goals (--goals latent_single or latent_sequence)")
+            raise ValueError("--goal-model needs latent goals (--goals latent_single, latent_sequence or "
+                             "latent_abstract)")
         return None, None
     obs_shape = envs.make(cfg.env, num_envs=1).spec.obs_shape
     if args.goal_model is not None:
         return load_goal_model(args.goal_model, obs_shape)
     return make_goal_space(LatticeConfig(), obs_shape), None
+
+
+def crl_record(record: dict) -> dict:
+    """A saved CRL config record as this version writes it (fields added since at their defaults); the record
+    itself where it is no CRL config."""
+    try:
+        return config_record(from_record(CRLConfig, record))
+    except (TypeError, ValueError):
+        return record
 
 
 def read_run_config(out: Path) -> tuple[CRLConfig, GoalSpace | None]:
@@ -139,7 +158,7 @@ def load_run(out: Path, step: int | None = None) -> tuple[CRLConfig, GoalSpace |
         if step is None:
             raise ValueError(f"{out / 'ckpt'} holds no checkpoint")
         like = jax.eval_shape(trainer.init, jax.random.key(cfg.seed))
-        state, _ = restore_checkpoint(manager, step, like, config_record(cfg))
+        state, _ = restore_checkpoint(manager, step, like, config_record(cfg), normalise=crl_record)
     finally:
         manager.close()
     return cfg, goal_space, state
@@ -165,6 +184,12 @@ def train(args: TrainArgs, goal_space: GoalSpace | None = None, verbose: bool = 
     trainer = Trainer(cfg, goal_space, goal_params, mesh=mesh)
     init, update = trainer.make_init(), trainer.make_update()
     evaluate = make_evaluate(cfg, goal_space, args.eval_episodes)
+    abstract_episodes = args.abstract_eval_episodes
+    if abstract_episodes is None:
+        abstract_episodes = args.eval_episodes if cfg.goals == "latent_abstract" else 0
+    if abstract_episodes:
+        abstract = make_abstract_evaluate(cfg, goal_space, abstract_episodes)
+        evaluate = _with_abstract(evaluate, abstract)
     key = jax.random.key(cfg.seed)
     several = jax.process_count() > 1  # each process holds its devices' part of the state
     if several:
@@ -177,7 +202,8 @@ def train(args: TrainArgs, goal_space: GoalSpace | None = None, verbose: bool = 
         if args.resume:
             if latest is None:
                 raise ValueError(f"--resume: {out / 'ckpt'} holds no checkpoint; drop --resume to start a run there")
-            state, meta = restore_checkpoint(manager, latest, jax.eval_shape(init, key), record)
+            state, meta = restore_checkpoint(manager, latest, jax.eval_shape(init, key), record,
+                                             normalise=crl_record)  # fmt: skip
             if several:
                 state = place(state, trainer.shardings())
             wall_offset = float(meta["wall_s"])
@@ -196,6 +222,16 @@ def train(args: TrainArgs, goal_space: GoalSpace | None = None, verbose: bool = 
         if goal_space is not None and isinstance(goal_space.config, tuple(GOAL_CONFIGS.values())):
             write_record(out / "goal_config.json", goal_config_record(goal_space.config))
     return _loop(args, trainer, update, evaluate, state, manager, curve, wall_offset, verbose)
+
+
+def _with_abstract(evaluate, abstract):
+    """``evaluate`` returning ``(success, abstract_success)``: goal reaching and :func:`make_abstract_evaluate`,
+    with keys of their own."""
+
+    def both(params, goal_params, key):
+        return evaluate(params, goal_params, key), abstract(params, goal_params, jax.random.fold_in(key, 1))
+
+    return both
 
 
 def _loop(args: TrainArgs, trainer: Trainer, update, evaluate, state: TrainState, manager, curve: list[dict],
@@ -241,14 +277,22 @@ def _loop(args: TrainArgs, trainer: Trainer, update, evaluate, state: TrainState
             done = steps >= args.total_env_steps or (args.max_wall_s and wall >= args.max_wall_s)
             if chunk % args.eval_every == 0 or done:
                 params, goal_params = to_host((state.params, state.goal_params))  # evaluated on each host alone
-                success = float(evaluate(params, goal_params, jax.random.fold_in(eval_root, chunk)))
+                result = evaluate(params, goal_params, jax.random.fold_in(eval_root, chunk))
+                success, abstract = (result, None) if not isinstance(result, tuple) else result
+                success = float(success)
                 wall = time.perf_counter() - start
-                curve.append({"env_steps": steps, "wall_s": round(wall, 2), "success": success})
+                point = {"env_steps": steps, "wall_s": round(wall, 2), "success": success}
+                if abstract is not None:
+                    point["abstract_success"] = float(abstract)
+                curve.append(point)
                 if main:
                     writer.add_scalar("eval/success", success, steps)
+                    if abstract is not None:
+                        writer.add_scalar("eval/abstract_success", point["abstract_success"], steps)
                     write_record(out / "pretrain.json", curve)
                 if verbose and not sys.stdout.isatty():
-                    print(f"env_steps={steps} wall_s={wall:.1f} success={success:.3f} "
+                    extra = f" abstract_success={point['abstract_success']:.3f}" if abstract is not None else ""
+                    print(f"env_steps={steps} wall_s={wall:.1f} success={success:.3f}{extra} "
                           f"critic={metrics['critic_loss']:.3f} actor={metrics['actor_loss']:.3f}", flush=True)
                 if args.target_success and success >= args.target_success:
                     done = True

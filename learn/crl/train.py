@@ -7,19 +7,23 @@ one ``lax.scan`` and a Python loop over one jitted step). Goals:
 
 - no goal space (``goals="observational"``): the agent's goals are raw observations, the env's ``goal`` when
   collecting, a future observation of the same episode when relabeling;
-- a goal space (``goals="latent_single"`` / ``"latent_sequence"``): goals are the space's encoding of a single
-  observation (the env's ``goal``, or a future observation) or, for a fraction of the relabeled goals in
-  ``latent_sequence`` mode, of a future sequence of random length within the episode. The goal space trains
-  jointly in the same update on its own ``loss`` (own Adam), with observation ids from ``config.labels``
-  stored in the buffer; CRL gradients do not flow into it.
+- a goal space (``goals="latent_single"`` / ``"latent_sequence"`` / ``"latent_abstract"``): goals are the space's
+  encoding of a single observation (the env's ``goal``, or a future observation) or, for a fraction of the
+  relabeled goals in ``latent_sequence`` mode, of a future sequence of random length within the episode; in
+  ``latent_abstract`` mode, the space's join of a set holding the future state reached and other states, with
+  the in-batch negatives that satisfy a row's goal left out of the InfoNCE (``learn/crl/abstract.py``). The goal
+  space trains jointly in the same update on its own ``loss`` (own Adam), with observation ids from
+  ``config.labels`` stored in the buffer; CRL gradients do not flow into it.
 
 :class:`Trainer` holds the static pieces (env, networks, optimisers, sharding) and one method per part of the
 update; ``make_train`` wraps its ``init`` and ``update``. ``make_evaluate`` and ``random_success`` score goal
-reaching on fresh episodes through ``envs.rollout``.
+reaching on fresh episodes through ``envs.rollout``; ``make_abstract_evaluate`` scores reaching random abstract
+goals (the join of the states of a random region of diverse data).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import jax
@@ -30,6 +34,7 @@ from flax import struct
 import envs
 from envs.core import DiscreteActions
 from envs.rollout import random_policy, rollout
+from learn.crl import abstract as ab
 from learn.crl import buffer as rb
 from learn.crl import sharding as shd
 from learn.crl.agent import Agent, make_static, policy_action
@@ -98,8 +103,12 @@ class Trainer:
         self.spec = self.env.spec
         self.nets, self.goals = make_static(config, self.spec.actions, self.spec.obs_shape, goal_space)
         self.discrete = isinstance(self.spec.actions, DiscreteActions)
-        self.max_seq = config.max_seq_len if config.goals == "latent_sequence" else 1
-        self.seq_fraction = config.seq_fraction if config.goals == "latent_sequence" else 0.0
+        self.abstract = config.goals == "latent_abstract"
+        trajectory_sets = self.abstract and config.abstract_sets != "batch"
+        self.max_seq = config.max_seq_len if config.goals == "latent_sequence" or trajectory_sets else 1
+        self.seq_fraction = config.seq_fraction if config.goals == "latent_sequence" else float(trajectory_sets)
+        """``latent_abstract``: every row gets a future sequence; only abstract rows' sets use more than its first
+        state (``learn.crl.abstract.abstract_sets``)."""
         self.train_goals = goal_space is not None and config.train_goal_space and goal_space.trainable
         self.cache_features = goal_space is not None and not self.train_goals
         """A fixed goal space: each reached observation's features are computed once, at insert, and pooled into
@@ -212,12 +221,15 @@ class Trainer:
     def sgd_step(self, state: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
         """One SGD step of the critic, the actor, the temperature (continuous actions) and the goal space."""
         cfg = self.config
-        k_batch, k_actor, k_goal, k_traj = jax.random.split(key, 4)
+        k_batch, k_actor, k_goal, k_traj, k_abstract = jax.random.split(key, 5)
         batch = self.dp.rows(rb.sample_batch(state.buffer, k_batch, cfg.batch_size, cfg.episode_length,
                                              cfg.loss.discount, self.max_seq, self.seq_fraction,
                                              features=self.cache_features))  # fmt: skip
         params = state.params
-        if self.cache_features:
+        exclude = None
+        if self.abstract:
+            goal, exclude, abstract_metrics = self._abstract_goals(state.goal_params, batch, k_abstract)
+        elif self.cache_features:
             goal = self.goal_space.pool(state.goal_params, batch.goal_feat, batch.goal_mask)
         else:
             goal = self.goals.sequence(state.goal_params, batch.goal_obs, batch.goal_mask)
@@ -225,7 +237,9 @@ class Trainer:
         if self.nets.goal_norm:  # the statistics first, so that this batch is standardised by them as well
             params = params.replace(goal_stats=params.goal_stats.update(goal, cfg.network.goal_stats_rate))
         # The actor and the temperature see the critic of before this step's critic update.
-        critic, opt_critic, metrics = self._critic(params, state.opt_critic, batch, goal)
+        critic, opt_critic, metrics = self._critic(params, state.opt_critic, batch, goal, exclude)
+        if self.abstract:
+            metrics |= abstract_metrics
         actor, opt_actor, opt_alpha, actor_metrics = self._actor(params, state.opt_actor, state.opt_alpha, batch,
                                                                  goal, k_actor)  # fmt: skip
         params = critic.replace(actor=actor.actor, log_alpha=actor.log_alpha)
@@ -238,9 +252,26 @@ class Trainer:
                               opt_alpha=opt_alpha, opt_goal=opt_goal, updates=state.updates + 1)  # fmt: skip
         return state, metrics
 
-    def _critic(self, params: CRLParams, opt_state, batch, goal):
+    def _abstract_goals(self, goal_params, batch, key):
+        """``latent_abstract``: each row's goal ``f32[B, G]`` (a join for a fraction of the rows), the in-batch
+        pairs to leave out of the InfoNCE (``bool[B, B]``, or ``None`` without ``mask_satisfied``) and metrics."""
+        cfg, space = self.config, self.goal_space
+        feats = batch.goal_feat if self.cache_features else space.features(goal_params, batch.goal_obs)  # [B, S, F]
+        singles = ab.single_goals(space, goal_params, feats)  # f32[B, S, G]
+        goal, abstract = ab.abstract_goals(space, goal_params, singles, batch.goal_mask, key, cfg.abstract_fraction,
+                                           cfg.abstract_sets, cfg.abstract_others)  # fmt: skip
+        goal = jax.lax.stop_gradient(goal)
+        metrics = {"abstract_fraction": jnp.mean(abstract.astype(jnp.float32))}
+        if not cfg.mask_satisfied:
+            return goal, None, metrics
+        reached = jax.lax.stop_gradient(singles[:, 0])  # f32[B, G]: each row's future state reached
+        exclude = ab.satisfied_negatives(space, goal_params, reached, goal, cfg.satisfied_energy)  # bool[B, B]
+        return goal, exclude, metrics
+
+    def _critic(self, params: CRLParams, opt_state, batch, goal, exclude=None):
         def loss(critic):
-            return critic_loss(self.nets, critic, params, batch.obs, batch.action, goal, self.config.loss)
+            return critic_loss(self.nets, critic, params, batch.obs, batch.action, goal, self.config.loss,
+                               exclude)  # fmt: skip
 
         critic = (params.encoder, params.sa, params.goal)
         (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(critic)
@@ -396,6 +427,77 @@ def make_evaluate(config: CRLConfig, goal_space: GoalSpace | None = None, num_ep
     def evaluate(params: CRLParams, goal_params, key: jax.Array) -> jax.Array:
         agent = Agent(params, goal_params, nets, goals, config.eval_deterministic)
         return goal_success(env, agent.policy(), key, env.spec.episode_length)
+
+    return jax.jit(evaluate)
+
+
+def abstract_targets(space: GoalSpace, space_params, states, start_xy: jax.Array, key: jax.Array,
+                     region: int, candidates: int = 8):  # fmt: skip
+    """Random abstract goals for episodes starting at ``start_xy: f32[E, 2]``: for each, a region of the diverse
+    ``states`` (``P`` of them; ``pos[:, :2]`` is where a state is) and the space's join of its states' goals.
+
+    A region is the disc around a random state (the anchor) holding its ``region`` nearest states; of
+    ``candidates`` anchors drawn per episode the first whose disc leaves the start outside is kept. Returns the
+    goals ``f32[E, G]``, the discs' centres ``f32[E, 2]`` and radii ``f32[E]``, and ``valid: bool[E]`` (some
+    candidate left the start outside). Positions only define the region and score it: the agent sees the goal.
+    """
+    k_anchor, k_join = jax.random.split(key)
+    xy = states.pos[:, :2].astype(jnp.float32)  # f32[P, 2]
+    goals = space.encode_single(space_params, states.obs)  # f32[P, G]
+    n = start_xy.shape[0]
+    anchors = jax.random.randint(k_anchor, (n, candidates), 0, xy.shape[0])  # int32[E, C]
+    centre = xy[anchors]  # f32[E, C, 2]
+    dist = jnp.linalg.norm(centre[:, :, None, :] - xy[None, None], axis=-1)  # f32[E, C, P]
+    radius = jnp.sort(dist, axis=-1)[..., region - 1] + 1e-4  # f32[E, C]
+    outside = jnp.linalg.norm(start_xy[:, None, :] - centre, axis=-1) > radius  # bool[E, C]
+    pick = jnp.argmax(outside, axis=1)  # int32[E]: the first candidate with the start outside
+    rows = jnp.arange(n)
+    centre, radius, dist = centre[rows, pick], radius[rows, pick], dist[rows, pick]  # [E, 2], [E], [E, P]
+    members = dist <= radius[:, None]  # bool[E, P]
+    keys = jax.random.split(k_join, n)
+    joined = jax.vmap(lambda m, k: space.join(space_params, goals, k, m)[0])(members, keys)  # f32[E, G]
+    return joined, centre, radius, jnp.any(outside, axis=1)
+
+
+def make_abstract_evaluate(config: CRLConfig, goal_space: GoalSpace | None = None, num_episodes: int = 256,
+                           pool: int = 512, region_fraction: float = 0.1):  # fmt: skip
+    """A jitted ``evaluate(params, goal_params, key) -> f32[]``: success at reaching random abstract goals.
+
+    Each of ``num_episodes`` episodes (the eval env's length, from its random starts, no termination at its own
+    goal) gets a region of ``pool`` uniformly drawn states (a disc holding ``region_fraction`` of them, the start
+    outside it: :func:`abstract_targets`) and the agent is conditioned on the join of the region's goals (in its
+    goal space; observational agents: the observational space's join, the normalised mean observation). Success:
+    a state inside the disc is reached before the episode ends; the rate is over episodes whose start could be
+    kept outside.
+    """
+    check_agent(config, goal_space)
+    if not 0.0 < region_fraction < 1.0:
+        raise ValueError(f"region_fraction must be in (0, 1), got {region_fraction!r}")
+    env = envs.make(dataclasses.replace(config.eval_env, terminate_at_goal=False), num_envs=num_episodes)
+    shape = env.spec.obs_shape
+    nets, goals = make_static(config, env.spec.actions, shape, goal_space)
+    region = max(2, round(region_fraction * pool))
+
+    def evaluate(params: CRLParams, goal_params, key: jax.Array) -> jax.Array:
+        agent = Agent(params, goal_params, nets, goals, config.eval_deterministic)
+        space, space_params = goals.reward_space(shape, goal_params)
+        k_pool, k_target, k_reset, k_run = jax.random.split(key, 4)
+        first = env.reset(k_reset)
+        targets, centre, radius, valid = abstract_targets(space, space_params, env.sample_states(k_pool, pool),
+                                                          first.pos[:, :2], k_target, region)  # fmt: skip
+        targets = jax.vmap(lambda g: goals.from_space(g, shape))(targets)  # f32[E, *goal]
+
+        def policy(state, k):
+            return agent.act(state.obs, targets, k)
+
+        def record(state, action, nxt):
+            inside = jnp.linalg.norm(nxt.final_pos[:, :2] - centre, axis=-1) <= radius  # bool[E]
+            return inside, nxt.terminated | nxt.truncated
+
+        _, (inside, done) = rollout(env, policy, k_run, env.spec.episode_length, first, record)  # bool[T, E] each
+        ended = jnp.cumsum(done, axis=0) - done > 0
+        success = jnp.any(inside & ~ended, axis=0) & valid  # bool[E]
+        return jnp.sum(success) / jnp.maximum(jnp.sum(valid), 1)
 
     return jax.jit(evaluate)
 
