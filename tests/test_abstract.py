@@ -92,14 +92,15 @@ def test_critic_loss_with_a_satisfied_negative_matches_hand_infonce():
     np.testing.assert_allclose(float(metrics["excluded_negatives"]), 1 / 12, rtol=1e-6)
 
 
-@pytest.mark.parametrize("sets", ["trajectory", "batch", "both"])
+@pytest.mark.parametrize("sets", ["trajectory", "batch", "both", "nearest"])
 def test_abstract_sets_hold_the_reached_state_and_their_joins_are_satisfied(sets):
     b, s, m, g = 64, 4, 3, 5
     k_goal, k_len, k_sets, k_join = jax.random.split(jax.random.key(3), 4)
     singles = jax.random.uniform(k_goal, (b, s, g), minval=0.0, maxval=3.0)  # f32[B, S, G]
     length = jax.random.randint(k_len, (b,), 1, s + 1)
     seq_mask = jnp.arange(s)[None] < length[:, None]  # bool[B, S]
-    members, mask, abstract = ab.abstract_sets(k_sets, singles, seq_mask, 0.5, sets, m)
+    space = make_goal_space(SMALL_LATTICE, (4,))
+    members, mask, abstract = ab.abstract_sets(k_sets, singles, seq_mask, 0.5, sets, m, space, {})
     members, mask, abstract = np.asarray(members), np.asarray(mask), np.asarray(abstract)
     assert 0.3 < abstract.mean() < 0.7
     assert mask[:, 0].all()  # the reached state is always in the set
@@ -114,7 +115,12 @@ def test_abstract_sets_hold_the_reached_state_and_their_joins_are_satisfied(sets
     else:
         counts = mask[:, s:].sum(1)
         assert members.shape[1] == s + m and set(counts[abstract]) <= set(range(1, m + 1)) and counts.max() == m
-    space = make_goal_space(SMALL_LATTICE, (4,))
+    if sets == "nearest":  # the lattice's distance is the squared Euclidean one: the m nearest reached states
+        reached = np.asarray(singles[:, 0])
+        d = ((reached[:, None] - reached[None]) ** 2).sum(-1) + np.diag(np.full(b, np.inf))
+        for i in np.flatnonzero(abstract):
+            chosen = {int(np.flatnonzero((reached == v).all(1))[0]) for v in members[i, s:][mask[i, s:]]}
+            assert chosen == set(np.argsort(d[i])[: mask[i, s:].sum()].tolist())
     joined = np.asarray(ab.join_rows(space, {}, jnp.asarray(members), jnp.asarray(mask), k_join))
     np.testing.assert_allclose(joined, np.min(np.where(mask[..., None], members, np.inf), axis=1))
     # Every other row whose reached state went into a row's set satisfies that row's goal: it is excluded.

@@ -28,14 +28,26 @@ def single_goals(space: GoalSpace, params, feats: jax.Array) -> jax.Array:
     return space.pool(params, feats.reshape(b * s, 1, f), ones).reshape(b, s, -1)
 
 
+def nearest_rows(space: GoalSpace, params, reached: jax.Array, k: int) -> jax.Array:
+    """``int32[B, k]``: for each row, the ``k`` other rows whose reached states' goals (``reached: f32[B, G]``) are
+    nearest to its own in the goal space, by ``-log E(x, y) - log E(y, x)`` (0 for equal goals)."""
+    log_xy = space.log_energy(params, reached[:, None], reached[None])[0]  # f32[B, B]
+    distance = -(log_xy + log_xy.T)
+    distance = jnp.where(jnp.eye(reached.shape[0], dtype=bool), jnp.inf, distance)
+    return jax.lax.top_k(-distance, k)[1].astype(jnp.int32)
+
+
 def abstract_sets(key: jax.Array, singles: jax.Array, seq_mask: jax.Array, fraction: float, sets: str,
-                  others: int) -> tuple[jax.Array, jax.Array, jax.Array]:  # fmt: skip
+                  others: int, space: GoalSpace | None = None,
+                  params=None) -> tuple[jax.Array, jax.Array, jax.Array]:  # fmt: skip
     """The set behind each row's goal.
 
     ``singles: f32[B, S, G]`` are the single goals of each row's future sequence (slot 0: the state reached,
     ``s+``), ``seq_mask: bool[B, S]`` its valid steps. A row is abstract with probability ``fraction``; its set is
     ``s+`` plus, by ``sets``, the rest of its valid sequence (``trajectory``), the ``s+`` of ``1..others`` random
-    other rows (``batch``), or both. A concrete row's set is ``s+`` alone.
+    other rows (``batch``), both, or the rest of its sequence and the ``s+`` of the ``1..others`` other rows
+    nearest to its ``s+`` in the goal space (``nearest``: a compact region; needs ``space`` and ``params``:
+    :func:`nearest_rows`). A concrete row's set is ``s+`` alone.
 
     Returns ``members: f32[B, S + M, G]`` (``M = others``, 0 for ``trajectory``), ``member_mask: bool[B, S + M]``
     and ``abstract: bool[B]``.
@@ -48,7 +60,10 @@ def abstract_sets(key: jax.Array, singles: jax.Array, seq_mask: jax.Array, fract
         own = seq_mask & (own | abstract[:, None])  # the rest of the sequence too, in abstract rows
     members, mask = singles, own
     if sets != "trajectory":
-        other = (jnp.arange(b)[:, None] + jax.random.randint(k_other, (b, others), 1, b)) % b  # int32[B, M]: j != i
+        if sets == "nearest":
+            other = nearest_rows(space, params, singles[:, 0], others)  # int32[B, M]
+        else:
+            other = (jnp.arange(b)[:, None] + jax.random.randint(k_other, (b, others), 1, b)) % b  # int32[B, M]
         count = jax.random.randint(k_count, (b,), 1, others + 1)  # int32[B]
         other_mask = abstract[:, None] & (jnp.arange(others)[None, :] < count[:, None])  # bool[B, M]
         members = jnp.concatenate([singles, singles[other, 0]], axis=1)  # f32[B, S + M, G]
@@ -67,7 +82,7 @@ def abstract_goals(space: GoalSpace, params, singles: jax.Array, seq_mask: jax.A
     """Each row's relabeled goal ``f32[B, G]``: the join of its :func:`abstract_sets` set where the row is
     abstract, the single goal of its reached state ``s+`` where not; and ``abstract: bool[B]``."""
     k_sets, k_join = jax.random.split(key)
-    members, mask, abstract = abstract_sets(k_sets, singles, seq_mask, fraction, sets, others)
+    members, mask, abstract = abstract_sets(k_sets, singles, seq_mask, fraction, sets, others, space, params)
     joined = join_rows(space, params, members, mask, k_join)  # f32[B, G]
     return jnp.where(abstract[:, None], joined, singles[:, 0]), abstract
 

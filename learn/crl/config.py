@@ -31,7 +31,7 @@ in-batch negatives whose reached state satisfies a row's goal are masked out of 
 (``mask_satisfied``; ``learn/crl/abstract.py``).
 """
 GOAL_MODES = ("observational", "latent_single", "latent_sequence", "latent_abstract")
-ABSTRACT_SETS = ("trajectory", "batch", "both")
+ABSTRACT_SETS = ("trajectory", "batch", "both", "nearest")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,13 +140,15 @@ class CRLConfig:
     abstract_fraction: float = 0.5
     """``latent_abstract``: fraction of each batch relabeled with an abstract goal (a join; the rest: the single
     future observation)."""
-    abstract_sets: Literal["trajectory", "batch", "both"] = "both"
+    abstract_sets: Literal["trajectory", "batch", "both", "nearest"] = "both"
     """``latent_abstract``: what an abstract goal's set holds besides the future state reached: the next future
     states of the same episode (``trajectory``: a sequence of length uniform in 1..max_seq_len), the reached
-    states of 1..abstract_others other rows of the batch (``batch``: other episodes, anywhere), or both."""
+    states of 1..abstract_others random other rows of the batch (``batch``: other episodes, anywhere), both, or
+    the next future states and the reached states of the 1..abstract_others rows nearest in the goal space
+    (``nearest``: a compact region)."""
     abstract_others: int = 3
-    """``latent_abstract`` with ``batch`` or ``both`` sets: at most this many other rows' reached states join a
-    set (uniform in 1..abstract_others)."""
+    """``latent_abstract`` with ``batch``, ``both`` or ``nearest`` sets: at most this many other rows' reached
+    states join a set (uniform in 1..abstract_others)."""
     mask_satisfied: bool = True
     """``latent_abstract``: leave out of the InfoNCE denominators every in-batch negative ``(i, j)`` whose reached
     state satisfies goal ``j`` (``E(g_reached_i, g_j) >= satisfied_energy``): it is a positive, not a negative."""
