@@ -246,3 +246,9 @@ def test_train_cli_and_zero_shot_table_at_toy_size(tmp_path, monkeypatch):
     assert "Rewards outside Table 1" in text and (out / "zero_shot_star.png").stat().st_size > 0
     with pytest.raises(ValueError, match="already holds a zero-shot table"):
         main(flags)
+    # A novel-reward table (same format; here this very table) beside the zero-shot agents.
+    beside = tmp_path / "beside"
+    main(flags[:2] + ["--out", str(beside)] + flags[4:] + ["--no-beyond", "--adapted", str(out / "zero_shot.json")])
+    assert set(json.loads((beside / "zero_shot.json").read_text())) == table1
+    text = (beside / "zero_shot.md").read_text()
+    assert "| abs (adapted) |" in text and "abs-generator (adapted)" in text and "outside Table 1" not in text
