@@ -2,8 +2,8 @@
 ones, in under 3 minutes on a 2-core CPU), one persistent XLA compilation cache for the whole session, so
 that a program compiled once (an env step inside an agent's update, say) is not compiled again for the next
 seed or the next test, and the groups of ``make test``'s two pytest-xdist workers (``--dist loadgroup``): a
-module's tests run in one worker, sharing its module fixtures and compiled functions, while each end-to-end
-pipeline of ``test_paper.py`` is a group of its own, started first. Most of the suite's time is XLA
+module's tests run in one worker, sharing its module fixtures and compiled functions, and each end-to-end
+pipeline of ``test_paper.py`` runs first in its env's group. Most of the suite's time is XLA
 compilation, which runs on one core: two workers keep both cores busy."""
 
 from __future__ import annotations
@@ -28,7 +28,11 @@ PIPELINES = "test_paper.py::test_pipeline_at_toy_size"
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
+    # pytest-xdist hands out the groups with the most tests first: each pipeline joins its env's module (many
+    # tests), so that the three long pipelines start early, on either worker, and run first within their group.
     for item in items:
-        group = item.nodeid if PIPELINES in item.nodeid else item.nodeid.split("::")[0]
+        group = item.nodeid.split("::")[0]
+        if PIPELINES in item.nodeid:
+            group = f"tests/test_{item.callspec.params['env_name']}.py"
         item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: PIPELINES not in item.nodeid)  # stable: the longest groups first
+    items.sort(key=lambda item: PIPELINES not in item.nodeid)  # stable
