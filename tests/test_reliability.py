@@ -133,3 +133,10 @@ def test_numpy_integers_are_taken_as_ints_and_sample_sizes_checked():
     assert type(maze.config.size) is int and maze.config == envs.make("maze", num_envs=2).config
     with pytest.raises(ValueError, match="n must be a positive int, got -1"):
         grid.sample_states(jax.random.key(0), -1)
+
+
+def test_a_room_without_passage_is_refused():
+    text = "\n".join(["#######", "#aa#bb#", "#aa#bb#", "#######"])
+    with pytest.raises(ValueError, match=r"not connected: 4 free cells \(rooms \['b'\]\)"):
+        envs.make("gridworld", num_envs=2, layout=text)
+    envs.make("gridworld", num_envs=2, layout=text.replace("#aa#bb#\n#aa", "#aa=bb#\n#aa", 1))  # with a passage

@@ -139,6 +139,11 @@ def parse_layout(text: str, room_shapes: dict[str, str] | None = None) -> Layout
     room_ids = np.full(walls.shape, -1, np.int32)
     for i, name in enumerate(names):
         room_ids[chars == name] = i
+    unreachable = unreachable_cells(walls)
+    if unreachable.any():
+        rooms = sorted({str(c) for c in chars[unreachable]} - set("=."))
+        raise ValueError(f"layout is not connected: {int(unreachable.sum())} free cells (rooms {rooms or 'none'}) "
+                         "cannot be reached from the first free cell; give every room a passage '='")
     return Layout(
         walls=walls,
         room_ids=room_ids,
@@ -146,6 +151,21 @@ def parse_layout(text: str, room_shapes: dict[str, str] | None = None) -> Layout
         room_shapes=tuple(room_shapes.get(n, "other") for n in names),
         passages=chars == "=",
     )
+
+
+def unreachable_cells(walls: np.ndarray) -> np.ndarray:
+    """``bool[H, W]``: the free cells that 4-connected moves cannot reach from the first free cell (row-major)."""
+    seen = np.zeros_like(walls)
+    start = tuple(np.argwhere(~walls)[0])
+    seen[start] = True
+    stack = [start]
+    while stack:
+        r, c = stack.pop()
+        for rr, cc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+            if not walls[rr, cc] and not seen[rr, cc]:
+                seen[rr, cc] = True
+                stack.append((rr, cc))
+    return ~walls & ~seen
 
 
 def make_layout(name_or_text: str, room_shapes: dict[str, str] | None = None) -> Layout:
