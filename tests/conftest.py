@@ -1,5 +1,6 @@
 """Shared test settings: the ``slow`` marker (``make test`` runs every test; ``make test-fast`` skips the slow
-ones, in under 3 minutes on a 2-core CPU), one persistent XLA compilation cache for the whole session, so
+ones, which on 2026-12-17 still took over 12 minutes on this 2-core CPU beside other jobs: too many tests of
+10 s and more are not yet marked), one persistent XLA compilation cache for the whole session, so
 that a program compiled once (an env step inside an agent's update, say) is not compiled again for the next
 seed or the next test, and the groups of ``make test``'s two pytest-xdist workers (``--dist loadgroup``): a
 module's tests run in one worker, sharing its module fixtures and compiled functions, and each end-to-end
