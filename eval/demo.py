@@ -31,6 +31,7 @@ from eval.goal_demo import GoalDemoConfig, run_goal_demo
 from eval.goal_eval import category_means
 from eval.gridworld_demo import env_figures
 from eval.novel_rewards import NovelRewardConfig
+from eval.novel_table import group_means_text
 
 
 def main(argv=None) -> None:
@@ -72,7 +73,7 @@ def main(argv=None) -> None:
     crl = run_crl_demo(grid, {k: long["spaces"][k] for k in ("lattice", "paper") if k in long["spaces"]}, crl_config,
                        log=console.print)  # fmt: skip
     console.print(f"[bold]CRL pretraining[/] (final success): {json.dumps(crl['pretrain'])}")
-    console.print((grid / "novel_rewards.md").read_text().split("\n\n| reward")[0])  # the group means
+    console.print(group_means_text(grid / "novel_rewards.md"))
     console.print(f"demo finished in {time.perf_counter() - start:.0f} s; outputs under {args.out}/")
 
 

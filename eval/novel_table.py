@@ -118,6 +118,11 @@ def parse_runs(specs: list[str], error) -> dict[str, list[Path]]:
     return runs
 
 
+def group_means_text(path: Path) -> str:
+    """The group-means part of a table written by :func:`markdown` (what precedes its per-reward rows)."""
+    return path.read_text().split("\n\n| reward")[0]
+
+
 def main(argv=None) -> dict:
     """CLI entry point."""
     from learn.crl.run import load_run
@@ -142,7 +147,7 @@ def main(argv=None) -> dict:
         config = NovelRewardConfig(budget=args.budget, generator_steps=args.generator_steps,
                                    negative_feedback=not args.no_negative_feedback)  # fmt: skip
         result = novel_reward_table(agents, args.out, config, args.adaptation_seeds)
-        print((args.out / "novel_rewards.md").read_text().split("\n\n| reward")[0])  # the group means
+        print(group_means_text(args.out / "novel_rewards.md"))
         print(f"per-reward rows: {args.out / 'novel_rewards.md'}")
         return result
 

@@ -37,7 +37,7 @@ from envs.core import NovelReward
 from eval.criteria import CRITERIA, episode_criteria, group_means, star_plot, summarise
 from eval.goal_eval import jitted_encoder
 from eval.novel_rewards import episode_runner
-from eval.novel_table import markdown, parse_runs, table_agents
+from eval.novel_table import group_means_text, markdown, parse_runs, table_agents
 from learn.cli import check_writable, run_cli
 from learn.crl.agent import Agent
 from learn.crl.train import Trainer
@@ -263,7 +263,7 @@ def main(argv=None) -> dict:
             adapted = read_record(args.adapted, "--adapted")
         agents = {name: [load_run(f) for f in folders] for name, folders in runs.items()}
         result = zero_shot_table(agents, args.out, config, adapted)
-        print((args.out / "zero_shot.md").read_text().split("\n\n| reward")[0])  # the group means
+        print(group_means_text(args.out / "zero_shot.md"))
         print(f"per-reward rows: {args.out / 'zero_shot.md'}")
         return result
 
