@@ -38,6 +38,12 @@ def test_sharded_run_equals_single_device_run(child):
     assert abs(losses[0] - losses[1]) < 1e-5 and episodes[0] == episodes[1] and steps == [6 * 256] * 2
 
 
+def test_no_collective_inside_a_conditional(child):
+    """The sharded update runs every collective outside ``conditional`` branches: XLA:CPU may order a branch's
+    collective differently on two devices and deadlock them (``learn.crl.sharding.collectives_in_branches``)."""
+    assert child["branch_collectives"] == []
+
+
 def test_placement_of_the_sharded_state(child):
     """Env batch on axis 0, buffer on its env axis 1, parameters and optimiser states replicated."""
     assert child["specs"] == {"env_obs": ["data"], "env_key": ["data"], "buffer_obs": [None, "data"],

@@ -26,6 +26,18 @@ from learn.crl.networks import (
 )
 
 
+def positives(logits: jax.Array) -> jax.Array:
+    """The diagonal of ``logits: f32[B, B]``, ``f32[B]``, as a masked row sum rather than ``jnp.diagonal``.
+
+    Under a row-sharded mesh ``jnp.diagonal`` is a gather whose gradient XLA places in a ``conditional`` holding an
+    all-gather, beside another all-gather it does not depend on; XLA:CPU may run the two in different orders on
+    two devices, and each device then waits at a different collective for ever (seen on a loaded 2-core
+    machine). The masked sum is local to each row: exact (one term plus zeros), no collective, no branch.
+    """
+    eye = jnp.eye(logits.shape[0], dtype=bool)  # bool[B, B]
+    return jnp.sum(jnp.where(eye, logits, 0.0), axis=1)
+
+
 def infonce(logits: jax.Array, contrastive: str, exclude: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """InfoNCE of ``logits: f32[B, B]`` (row: ``(s, a)``, column: goal; the positives on the diagonal) and the
     log-normaliser the logsumexp penalty squares, ``f32[B]``.
@@ -34,7 +46,7 @@ def infonce(logits: jax.Array, contrastive: str, exclude: jax.Array | None = Non
     ``exclude: bool[B, B]`` (off-diagonal): pairs left out of every denominator (negatives that are positives,
     such as a row whose reached state satisfies another row's abstract goal); ``None``: none.
     """
-    diag = jnp.diagonal(logits)  # f32[B]
+    diag = positives(logits)  # f32[B]
     if exclude is not None:
         logits = jnp.where(exclude & ~jnp.eye(logits.shape[0], dtype=bool), -jnp.inf, logits)
     lse = jax.nn.logsumexp(logits, axis=1)  # f32[B]: over goals, per (s, a)
@@ -69,7 +81,7 @@ def critic_loss(nets: Nets, critic, params: CRLParams, obs, action, goal, loss: 
     metrics = {
         "critic_infonce": value,
         "critic_accuracy": jnp.mean(jnp.argmax(ranked, axis=1) == jnp.arange(b)),
-        "logits_pos": jnp.mean(jnp.diagonal(logits)),
+        "logits_pos": jnp.mean(positives(logits)),
         "logits_neg": jnp.sum(jnp.where(negative, logits, 0.0)) / jnp.maximum(jnp.sum(negative), 1),
     }
     if exclude is not None:

@@ -31,6 +31,7 @@ collectives (README, "Scaling out"; ``tests/test_multihost.py``).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 
 import jax
@@ -138,3 +139,53 @@ class DataParallel:
         """``tree`` constrained to be split along axis 1 (the buffer's env axis; scalars replicated)."""
         return tree if self.mesh is None else constrain(tree, split(self.mesh, tree, axis=1))
 
+
+
+COLLECTIVES = ("all-gather", "all-reduce", "reduce-scatter", "collective-permute", "all-to-all", "collective-broadcast")
+"""HLO opcodes that make every device of a replica group wait for the others (and their ``-start`` forms)."""
+
+
+def collectives_in_branches(hlo: str) -> list[str]:
+    """The collectives a compiled program (``jitted.lower(...).compile().as_text()``) runs inside a
+    ``conditional``'s branches, at any depth (fusions, loops and calls within a branch included), as
+    ``"<computation>: <instruction name> = <opcode>"``; ``[]`` for a program without any.
+
+    XLA:CPU executes independent operations of one program concurrently on a small thread pool: a branch's
+    collective that does not depend on another collective may start first on one device and second on the
+    other, and with the pool's threads all blocked in the two waits the devices never meet (seen as a 40 s
+    "only 1 of 2 threads arrived" abort on a loaded 2-core machine). Data-parallel training keeps this list
+    empty (``tests/test_sharding.py``).
+    """
+    bodies: dict[str, list[str]] = {}  # computation name -> its instruction lines
+    name = None
+    for line in hlo.splitlines():
+        head = re.match(r"^(?:ENTRY )?%([\w.\-]+) ", line)
+        if head:
+            name = head.group(1)
+            bodies[name] = []
+        elif name is not None and line.startswith("  "):
+            bodies[name].append(line)
+    ref = r"%([\w.\-]+)"
+
+    def branches(line: str) -> list[str]:
+        groups = re.findall(r"branch_computations=\{([^}]*)\}", line)
+        pairs = re.findall(r"(?:true|false)_computation=" + ref, line)
+        return [c for g in groups for c in re.findall(ref, g)] + pairs
+
+    def callees(line: str) -> list[str]:
+        return re.findall(r"(?:calls|to_apply|body|condition)=" + ref, line) + branches(line)
+
+    opcode = re.compile(r"^\s*%[\w.\-]+ = .*? ((?:" + "|".join(COLLECTIVES) + r")(?:-start)?)\(")
+    todo = [c for lines in bodies.values() for line in lines if " conditional(" in line for c in branches(line)]
+    seen, found = set(), []
+    while todo:
+        comp = todo.pop()
+        if comp in seen or comp not in bodies:
+            continue
+        seen.add(comp)
+        for line in bodies[comp]:
+            op = opcode.match(line)
+            if op:
+                found.append(f"{comp}: {line.split(' = ')[0].strip()} = {op.group(1)}")
+            todo.extend(callees(line))
+    return sorted(found)

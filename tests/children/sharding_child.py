@@ -15,13 +15,16 @@ import numpy as np
 import envs
 from envs.gridworld_warp import reference
 from learn.crl import env_steps, make_train, preset
-from learn.crl.sharding import make_mesh, shard_envs
+from learn.crl.sharding import collectives_in_branches, make_mesh, shard_envs
 
 
-def run(cfg, mesh):
-    """Parameters at init, the state after 3 updates and their last metrics."""
+def run(cfg, mesh, out=None):
+    """Parameters at init, the state after 3 updates and their last metrics; with ``out``, the collectives
+    the compiled update runs inside conditional branches go to ``out["branch_collectives"]``."""
     init, update = make_train(cfg, mesh=mesh)
     state = init(jax.random.key(3))
+    if out is not None:
+        out["branch_collectives"] = collectives_in_branches(update.lower(state).compile().as_text())
     first = jax.device_get(state.params)
     for _ in range(3):
         state, metrics = update(state)
@@ -39,7 +42,7 @@ def main() -> dict:
     mesh = make_mesh()  # 0: all (2) devices
     cfg = dataclasses.replace(preset("gridworld", "tiny"), updates_per_chunk=2)
     first, one, m1 = run(cfg, None)  # the single-device program
-    _, two, m2 = run(cfg, mesh)
+    _, two, m2 = run(cfg, mesh, out)
     out["updates"] = int(m2["updates"])
     spec = lambda x: tuple(x.sharding.spec)
     rest = (two.params, two.opt_critic, two.opt_actor, two.opt_alpha, two.key, two.updates)
