@@ -85,6 +85,10 @@ class VectorGoalEnv(gymnasium.vector.VectorEnv):
     ``self.env`` is the wrapped env, ``self.state`` its current (JAX) state; ``self.spec`` is Gymnasium's.
     """
 
+    # What any instance may offer, read by ``gymnasium.make`` before it builds one (an instance narrows it to its
+    # env's: GridWorld has no render mode).
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"], "render_fps": 10}
+
     def __init__(self, name: str, num_envs: int = 1, render_mode: str | None = None,
                  max_episode_steps: int | None = None, **config):
         if max_episode_steps is not None:
@@ -188,6 +192,8 @@ class GoalEnv(gymnasium.Env):
     When an episode ends, ``step`` returns its last observation (no auto-reset is visible): call ``reset``
     before the next ``step``. Spaces, seeding and rendering are those of the vector adapter, unbatched.
     """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # as VectorGoalEnv's: narrowed per instance
 
     def __init__(self, name: str, render_mode: str | None = None, max_episode_steps: int | None = None, **config):
         self.vector = VectorGoalEnv(name, 1, render_mode, max_episode_steps, **config)

@@ -77,6 +77,16 @@ def test_spec_and_reset(env, reset):
     assert (np.linalg.norm(goal[:, 3:5] - goal[:, :2], axis=1) < 0.06).all()  # gripper next to the block
 
 
+def test_the_episode_starts_at_the_push_tasks_height():
+    """FetchPush starts its grip at 0.4136, the fingers at the block's level (pick-and-place's 0.555 is 0.2 m
+    higher): ours at the lowest height its table-free gripper can hold, the fingertips between the table top and
+    the block's top, within 1 cm of Fetch's."""
+    tips = S.GRIPPER_HOME[2] + S.FINGER_TIP
+    assert S.TABLE_TOP < tips < S.BLOCK_REST_Z + S.BLOCK_HALF
+    assert abs(S.GRIPPER_HOME[2] - S.FETCH_PUSH_GRIP_Z) < 0.01
+    assert S.GRIPPER_HOME[2] >= S.GRIP_Z_MIN - 1e-7  # the workspace's floor: the first step does not lift it
+
+
 def test_block_rests(env, step, reset):
     state = run(step, placed(env, reset, S.GRIPPER_HOME, [1.3, 0.75, S.BLOCK_REST_Z]), [0, 0, 0, 0], 10)
     np.testing.assert_allclose(

@@ -220,6 +220,19 @@ def test_maze_noop_truncates_and_renders():
     env.close()
 
 
+def test_rendering_maze_through_gymnasium_warns_nothing():
+    """``gymnasium.make`` reads the class's render modes before building the env: they must offer ``rgb_array``."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = gymnasium.make("c2a/Maze-v0", episode_length=4, image_size=16, render_mode="rgb_array")
+        env.reset(seed=0)
+        env.step(0)
+        frame = env.render()
+    assert [str(w.message) for w in caught if not issubclass(w.category, DeprecationWarning)] == []
+    assert frame.shape == (16, 16, 3) and frame.dtype == np.uint8
+    env.close()
+
+
 def test_fetchpush_state_steps():
     env = gymnasium.make_vec("c2a/FetchPush-v0", num_envs=2, obs_type="state", n_substeps=1, episode_length=3)
     assert env.single_observation_space["observation"] == spaces.Box(-np.inf, np.inf, (25,), np.float32)

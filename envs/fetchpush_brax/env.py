@@ -16,8 +16,9 @@ action         ``f32[B, 4]`` in ``[-1, 1]``: grip ``dx, dy, dz`` (times 0.05 m, 
 position       ``pos: f32[B, 6]``: grip ``x, y, z`` and block ``x, y, z`` in metres (world frame)
 reward         1 while the block is within ``distance_threshold`` (0.05 m) of the target, else 0; episodes
                never terminate and are truncated after ``episode_length`` (50) steps
-episode        start: gripper at Fetch's home, block uniform within 0.15 m of it (at least 0.1 m away),
-               target uniform within 0.15 m of home; auto-reset draws from the env's own key;
+episode        start: gripper at FetchPush's home (``scene.GRIPPER_HOME``: the fingers at the block's
+               level), block uniform within 0.15 m of it (at least 0.1 m away), target uniform within
+               0.15 m of home; auto-reset draws from the env's own key;
                ``final_obs`` / ``final_pos`` keep what the step reached
 =============  ===============================================================================================
 
@@ -51,7 +52,7 @@ from envs.fetchpush_brax.rewards import make_rewards
 OBS_DIM = 25
 CONTROL_DT = S.TIMESTEP * S.N_SUBSTEPS  # 0.04 s
 ACTION_SCALE = 0.05  # metres per unit action, as Fetch's mocap control
-WORKSPACE_LO = np.array([0.95, 0.3, 0.42], np.float32)  # z: the fingertips 1.5 mm above the table
+WORKSPACE_LO = np.array([0.95, 0.3, S.GRIP_Z_MIN], np.float32)  # z: the fingertips 1.5 mm above the table
 WORKSPACE_HI = np.array([1.65, 1.2, 0.8], np.float32)
 FINGER_STATE = np.zeros(2, np.float32)  # Fetch's blocked finger joints
 NUM_CANDIDATES = 8  # block start candidates drawn per episode (the first at least 0.1 m from the grip)

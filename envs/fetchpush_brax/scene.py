@@ -42,7 +42,6 @@ TABLE_HALF = np.array([0.25, 0.35, 0.2], np.float32)
 TABLE_TOP = float(TABLE_POS[2] + TABLE_HALF[2])  # 0.4
 BLOCK_HALF = 0.025
 BLOCK_REST_Z = TABLE_TOP + BLOCK_HALF  # 0.425
-GRIPPER_HOME = np.array([1.3419, 0.7491, 0.555], np.float32)  # Fetch's initial grip position
 FLOOR_CENTRE = np.array([0.8, 0.75], np.float32)  # Fetch's floor0 (rendered extent)
 FLOOR_HALF = np.array([0.85, 0.70], np.float32)
 
@@ -52,6 +51,12 @@ FINGER_Y = 0.008  # the fingers' centres at y = +-0.008 (closed: 3 mm apart)
 FINGER_Z = 0.02  # their centres above the grip point: tips at the grip's height minus 0.0185
 FINGERS_HALF = np.array([FINGER_HALF[0], FINGER_Y + FINGER_HALF[1], FINGER_HALF[2]], np.float32)  # union
 FINGER_TIP = FINGER_Z - float(FINGER_HALF[2])  # -0.0185
+GRIP_Z_MIN = TABLE_TOP - FINGER_TIP + 0.0015  # 0.42: the lowest grip, fingertips 1.5 mm above the table
+FETCH_PUSH_GRIP_Z = 0.4136  # FetchPush's initial grip height (its arm presses the fingers 5 mm into the table)
+# The episode's start: FetchPush's grip x, y, and its height raised to the lowest one our gripper, which does not
+# collide with the table, can hold (6.4 mm above Fetch's): the fingers at the block's level, ready to push.
+# (Pick-and-place starts 0.2 m higher, at 0.555.)
+GRIPPER_HOME = np.array([1.3419, 0.7491, max(GRIP_Z_MIN, FETCH_PUSH_GRIP_Z)], np.float32)
 LINK_HALF = np.array([0.04, 0.0635, 0.061], np.float32)  # gripper_link box
 LINK_Z = 0.113
 WRIST_ROLL_RADIUS = 0.052  # wrist_roll_link sphere
