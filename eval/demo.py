@@ -55,7 +55,7 @@ def main(argv=None) -> None:
 
     goal_config = GoalDemoConfig()
     if args.quick:
-        goal_config = dataclasses.replace(goal_config, lattice_updates=100, paper_updates=100, num_trajectories=200,
+        goal_config = dataclasses.replace(goal_config, updates=100, num_trajectories=200,
                                           reward_train=2000, reward_test=2000)  # fmt: skip
     results = run_goal_demo(grid, goal_config, log=console.print)
     for range_name, result in results.items():

@@ -20,10 +20,10 @@ from learn.goals.train import TrainConfig, make_env, train
 class GoalDemoConfig:
     """Sizes of the demo's goal-model runs (small enough for a laptop CPU)."""
 
-    lattice_updates: int = 700
-    """700 updates (training pair accuracy 0.953, against 0.969 at 1000) keep the demo within its 15 minutes."""
-    paper_updates: int = 200
-    """The paper's space is trained on the first range only (its GRU is the slow part of the demo)."""
+    updates: int = 200
+    """Updates of every goal space (the same optimisation budget for the lattice and the paper's space); the
+    paper's GRU space, the demo's slow part (1.4 updates/s against the lattice's 17), keeps the demo within its
+    15 minutes at 200. The paper's space is trained on the first range only."""
     paper_warmup_fraction: float = 0.05
     """Warm-up as a fraction of the run, as in the paper (50k of 1M env steps)."""
     ranges: tuple[tuple[str, float], ...] = (("long_range", 20.0), ("short_range", 3.0))
@@ -43,7 +43,7 @@ def run_goal_demo(out: Path, config: GoalDemoConfig = GoalDemoConfig(), log=prin
         spaces = {}
         diagnostics = {}
         first = range_name == config.ranges[0][0]
-        for kind, updates in (("lattice", config.lattice_updates), ("paper", config.paper_updates * first)):
+        for kind, updates in (("lattice", config.updates), ("paper", config.updates * first)):
             if updates == 0:
                 continue
             log(f"{range_name}: training the {kind} goal space for {updates} updates ({config.labels} labels)")
