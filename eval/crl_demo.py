@@ -19,8 +19,8 @@ from learn.crl.run import TrainArgs, train
 class CRLDemoConfig:
     """Budgets of the demo's pretraining and novel-reward runs (the same for every agent)."""
 
-    pretrain_env_steps: int = 384_000
-    """Pretraining env steps per agent (6,000 updates of 64 at the ``cpu-small`` preset): the same experience and
+    pretrain_env_steps: int = 320_000
+    """Pretraining env steps per agent (5,000 updates of 64 at the ``cpu-small`` preset): the same experience and
     the same number of updates for every agent, however fast its goal space runs."""
     latent_goals: GoalMode = "latent_sequence"
     """How the latent-goal agents relabel: with single observations and with sequences encoded by their space."""

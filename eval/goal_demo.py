@@ -20,10 +20,11 @@ from learn.goals.train import TrainConfig, make_env, train
 class GoalDemoConfig:
     """Sizes of the demo's goal-model runs (small enough for a laptop CPU)."""
 
-    updates: int = 200
-    """Updates of every goal space (the same optimisation budget for the lattice and the paper's space); the
-    paper's GRU space, the demo's slow part (1.4 updates/s against the lattice's 17), keeps the demo within its
-    15 minutes at 200. The paper's space is trained on the first range only."""
+    updates: int = 160
+    """Updates of every goal space (the same optimisation budget for the lattice and the paper's space). The
+    paper's GRU space is the demo's slow part (1.3 updates/s against the lattice's 16, and 10 s per reward to
+    encode): at 200 the whole ``make demo`` took 14:50 on a quiet machine, too close to its 15 minutes. The
+    paper's space is trained on the first range only."""
     paper_warmup_fraction: float = 0.05
     """Warm-up as a fraction of the run, as in the paper (50k of 1M env steps)."""
     ranges: tuple[tuple[str, float], ...] = (("long_range", 20.0), ("short_range", 3.0))
