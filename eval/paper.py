@@ -45,7 +45,7 @@ from learn.crl.run import TrainArgs, load_run, train
 from learn.goals import LatticeConfig, ObservationalConfig, PaperConfig, RewardEncodingConfig, make_goal_space
 from learn.goals.train import TrainConfig, default_config, load_goal_model
 from learn.goals.train import train as train_goal_model
-from learn.records import config_record, differences, read_record, write_record
+from learn.records import config_differences, config_record, read_record, write_record
 
 STAGES = ("goal_models", "reward_encoding", "pretrain", "novel_rewards")
 
@@ -167,7 +167,7 @@ class PaperRun:
         record = config_record(self.config)
         path = self.out / "paper_run.json"
         if path.exists():
-            differ = differences(read_record(path), record)
+            differ = config_differences(read_record(path), self.config)
             if differ:
                 raise ValueError(f"{self.out} holds a run of another config (fields differing: {', '.join(differ)});"
                                  " choose another --out")

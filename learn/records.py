@@ -113,6 +113,38 @@ def differences(saved, current, prefix: str = "") -> list[str]:
     return out
 
 
+def config_differences(saved, config, prefix: str = "") -> list[str]:
+    """Dotted names of the fields where a saved record and the (nested) config dataclass ``config`` differ, as
+    :func:`differences`, except that a field the record lacks counts as equal where ``config`` holds that
+    field's default: it was added after the record was written, and a field is only ever added with a default
+    that keeps the earlier behaviour (this project's rule for config fields)."""
+    if not (dataclasses.is_dataclass(config) and not isinstance(config, type) and isinstance(saved, dict)):
+        return differences(saved, config_record(config), prefix)
+    out = []
+    fields = dataclasses.fields(config)
+    tag = _tag(type(config))
+    known = {f.name for f in fields} | ({tag[0]} if tag else set())
+    if tag and saved.get(tag[0]) != tag[1]:
+        out.append(f"{prefix}.{tag[0]}" if prefix else tag[0])
+    for f in fields:
+        name = f"{prefix}.{f.name}" if prefix else f.name
+        value = getattr(config, f.name)
+        if f.name in saved:
+            out.extend(config_differences(saved[f.name], value, name))
+        elif not _is_default(f, value):
+            out.append(name)
+    out.extend(f"{prefix}.{k}" if prefix else k for k in sorted(set(saved) - known))  # fields since removed
+    return sorted(out)
+
+
+def _is_default(field: dataclasses.Field, value) -> bool:
+    if field.default is not dataclasses.MISSING:
+        return config_record(value) == config_record(field.default)
+    if field.default_factory is not dataclasses.MISSING:
+        return config_record(value) == config_record(field.default_factory())
+    return False
+
+
 def read_record(path: Path, flag: str = "") -> dict:
     """The JSON object in ``path``; a ``ValueError`` naming the file (and the flag that gave it) when it is missing
     or not JSON."""

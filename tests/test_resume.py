@@ -22,7 +22,7 @@ import pytest
 from learn.checkpoint import open_manager, restore_checkpoint, save_checkpoint, state_to_tree
 from learn.crl import make_train, preset
 from learn.crl.run import TrainArgs, parse, train
-from learn.records import config_record
+from learn.records import config_differences, config_record
 
 REPO = Path(__file__).resolve().parents[1]
 U = 5  # SGD steps per chunk
@@ -241,3 +241,17 @@ def test_resume_into_a_folder_without_a_run_is_refused(tmp_path):
         with pytest.raises(ValueError, match=f"--resume: {out} holds no run to resume"):
             train(args_for(out, resume=True), verbose=False)
         assert not out.exists() or list(out.iterdir()) == []
+
+
+def test_a_record_from_before_a_field_was_added_still_matches():
+    """A run folder written before a config field existed resumes where the field holds its default, and is
+    refused, naming the field, where it does not; changed and removed fields are named as before."""
+    cfg = preset("gridworld", "tiny")
+    record = config_record(cfg)
+    old = {k: v for k, v in record.items() if k != "abstract_fraction"}  # as written before the field existed
+    assert config_differences(old, cfg) == []
+    assert config_differences(old, dataclasses.replace(cfg, abstract_fraction=0.9)) == ["abstract_fraction"]
+    assert config_differences(record, dataclasses.replace(cfg, batch_size=cfg.batch_size * 2)) == ["batch_size"]
+    assert config_differences({**record, "gone": 1}, cfg) == ["gone"]
+    env_old = {**record, "env": {k: v for k, v in record["env"].items() if k != "layout"}}
+    assert config_differences(env_old, cfg) == ([] if cfg.env.layout == type(cfg.env)().layout else ["env.layout"])
