@@ -39,6 +39,7 @@ import envs
 from eval.goal_eval import auc_markdown, category_means, reward_encoding
 from eval.novel_rewards import NovelRewardConfig
 from eval.novel_table import novel_reward_table
+from learn.checkpoint import has_checkpoint
 from learn.cli import check_writable, run_cli
 from learn.crl import CRLConfig, preset
 from learn.crl.run import TrainArgs, load_run, train
@@ -264,13 +265,13 @@ class PaperRun:
             if (folder / "finished.json").exists():
                 self.log(f"  {name} seed {seed}: finished earlier, kept")
                 continue
-            if not (folder / "ckpt").is_dir():  # killed before its first checkpoint: nothing to resume
+            if not has_checkpoint(folder / "ckpt"):  # killed before its first checkpoint: nothing to resume
                 shutil.rmtree(folder, ignore_errors=True)
             space, params = spaces.get(name, (None, None))
             crl = dataclasses.replace(base, env=cfg.env, goals=goals, train_goal_space=False, seed=seed)
             args = TrainArgs(crl=crl, out=folder, total_env_steps=cfg.pretrain_env_steps,
                              max_wall_s=cfg.pretrain_wall_s, eval_every=5, ckpt_every=5,
-                             resume=(folder / "ckpt").is_dir())  # fmt: skip
+                             resume=has_checkpoint(folder / "ckpt"))  # fmt: skip
             self.log(f"  {name} seed {seed}: pretraining ({'resumed' if args.resume else 'new'})")
             curve, _ = train(args, space, verbose=False, goal_params=params)
             write_record(folder / "finished.json", curve[-1])

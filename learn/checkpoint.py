@@ -122,6 +122,13 @@ def tree_digest(tree: dict) -> str:
     return digest.hexdigest()
 
 
+def has_checkpoint(folder: Path) -> bool:
+    """Whether ``folder`` (a run's ``ckpt/``) holds a finished checkpoint: a step folder orbax has committed (a
+    run killed before its first save leaves the folder empty, or only orbax's temporary step folders)."""
+    folder = Path(folder)
+    return folder.is_dir() and any(p.is_dir() and p.name.isdigit() for p in folder.iterdir())
+
+
 def open_manager(folder: Path, read_only: bool = False, max_to_keep: int = 2):
     """An orbax ``CheckpointManager`` over ``folder`` (synchronous saves)."""
     ocp = _ocp()

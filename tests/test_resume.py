@@ -19,7 +19,7 @@ import jax
 import numpy as np
 import pytest
 
-from learn.checkpoint import open_manager, restore_checkpoint, save_checkpoint, state_to_tree
+from learn.checkpoint import has_checkpoint, open_manager, restore_checkpoint, save_checkpoint, state_to_tree
 from learn.crl import make_train, preset
 from learn.crl.run import TrainArgs, parse, train
 from learn.records import config_differences, config_record
@@ -255,3 +255,16 @@ def test_a_record_from_before_a_field_was_added_still_matches():
     assert config_differences({**record, "gone": 1}, cfg) == ["gone"]
     env_old = {**record, "env": {k: v for k, v in record["env"].items() if k != "layout"}}
     assert config_differences(env_old, cfg) == ([] if cfg.env.layout == type(cfg.env)().layout else ["env.layout"])
+
+
+def test_a_ckpt_folder_without_a_committed_step_holds_no_checkpoint(tmp_path):
+    """A run killed before its first save leaves ``ckpt/`` empty or with orbax's temporary step folder only:
+    nothing to resume (``eval.paper`` then starts the run afresh instead of failing on ``--resume``)."""
+    ckpt = tmp_path / "ckpt"
+    assert not has_checkpoint(ckpt)
+    ckpt.mkdir()
+    assert not has_checkpoint(ckpt)
+    (ckpt / "5.orbax-checkpoint-tmp-1765950000").mkdir()
+    assert not has_checkpoint(ckpt)
+    (ckpt / "5").mkdir()
+    assert has_checkpoint(ckpt)
