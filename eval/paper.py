@@ -36,6 +36,7 @@ from pathlib import Path
 import jax
 
 import envs
+from envs.checks import check_positive_int
 from eval.goal_eval import auc_markdown, category_means, reward_encoding
 from eval.novel_rewards import NovelRewardConfig
 from eval.novel_table import novel_reward_table
@@ -127,9 +128,7 @@ def with_budgets(config: PaperRunConfig, seeds: int | None = None, goal_updates:
     fields = {}
     for name, value in (("seeds", seeds), ("goal_updates", goal_updates), ("pretrain_env_steps", pretrain_env_steps)):
         if value is not None:
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
-            fields[name] = value
+            fields[name] = check_positive_int(f"--{name.replace('_', '-')}", value)
     if "goal_updates" in fields:
         updates = fields.pop("goal_updates")
         fields.update(lattice_updates=updates, paper_updates=updates)

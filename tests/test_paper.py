@@ -63,5 +63,5 @@ def test_budget_flags_set_every_space_alike_and_refuse_bad_values():
         1, 300, 300, 250_000)  # fmt: skip
     assert with_budgets(base) == base
     for bad in (0, -3, 2.5, True):
-        with pytest.raises(ValueError, match="--seeds must be a positive integer"):
+        with pytest.raises(ValueError, match=r"--seeds must be (a positive|an) int"):
             with_budgets(base, seeds=bad)
