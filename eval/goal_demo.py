@@ -4,6 +4,7 @@ traversal figure, heatmaps and the reward-encoding AUC table, for a long- and a 
 from __future__ import annotations
 
 import dataclasses
+import math
 import shutil
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from learn.goals.train import TrainConfig, make_env, train
 class GoalDemoConfig:
     """Sizes of the demo's goal-model runs (small enough for a laptop CPU)."""
 
-    updates: int = 160
+    updates: int = 150
     """Updates of every goal space (the same optimisation budget for the lattice and the paper's space). The
     paper's GRU space is the demo's slow part (1.3 updates/s against the lattice's 16, and 10 s per reward to
     encode): at 200 the whole ``make demo`` took 14:50 on a quiet machine, too close to its 15 minutes. The
@@ -36,6 +37,19 @@ class GoalDemoConfig:
     seed: int = 0
 
 
+def train_config(config: GoalDemoConfig, kind: str, max_range: float, out: Path) -> TrainConfig:
+    """The goal-model run of space ``kind`` (``lattice``, ``paper``) at LiDAR range ``max_range``: ``config.updates``
+    updates (the paper's space warmed up for ``paper_warmup_fraction`` of them), evaluated at the end."""
+    if kind == "paper":
+        warmup = int(config.paper_warmup_fraction * config.updates * PaperConfig().env_steps_per_update)
+        goal = PaperConfig(warmup_env_steps=warmup)
+    else:
+        goal = LatticeConfig()
+    return TrainConfig(env=envs.make_config("gridworld", max_range=max_range), goal_space=goal, labels=config.labels,
+                       updates=config.updates, eval_every=config.updates, chunk=math.gcd(100, config.updates),
+                       num_trajectories=config.num_trajectories, seed=config.seed, out=out)  # fmt: skip
+
+
 def run_goal_demo(out: Path, config: GoalDemoConfig = GoalDemoConfig(), log=print) -> dict:
     """Train, evaluate and write everything under ``out`` (the demo's ``gridworld/`` folder)."""
     results = {}
@@ -48,15 +62,7 @@ def run_goal_demo(out: Path, config: GoalDemoConfig = GoalDemoConfig(), log=prin
             if updates == 0:
                 continue
             log(f"{range_name}: training the {kind} goal space for {updates} updates ({config.labels} labels)")
-            if kind == "paper":
-                warmup = int(config.paper_warmup_fraction * updates * PaperConfig().env_steps_per_update)
-                goal = PaperConfig(warmup_env_steps=warmup)
-            else:
-                goal = LatticeConfig()
-            tcfg = TrainConfig(env=envs.make_config("gridworld", max_range=max_range), goal_space=goal,
-                               labels=config.labels, updates=updates, eval_every=updates, chunk=min(100, updates),
-                               num_trajectories=config.num_trajectories, seed=config.seed,
-                               out=folder / f"goal_model_{kind}")  # fmt: skip
+            tcfg = train_config(config, kind, max_range, folder / f"goal_model_{kind}")
             shutil.rmtree(tcfg.out, ignore_errors=True)  # the demo regenerates its outputs
             space, params, history = train(tcfg, log=log)
             diagnostics[kind] = {"updates": updates, "wall_s": history[-1]["wall_s"], **history[-1]["diagnostics"]}

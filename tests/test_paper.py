@@ -65,3 +65,17 @@ def test_budget_flags_set_every_space_alike_and_refuse_bad_values():
     for bad in (0, -3, 2.5, True):
         with pytest.raises(ValueError, match=r"--seeds must be (a positive|an) int"):
             with_budgets(base, seeds=bad)
+
+
+def test_the_demos_goal_model_runs_are_valid_configs(tmp_path):
+    """``make demo``'s goal-model runs (and ``--quick``'s) build: every space at the same number of updates, in
+    chunks that divide it (160 updates once failed only after the demo had started)."""
+    from eval.goal_demo import GoalDemoConfig, train_config
+
+    for config in (GoalDemoConfig(), dataclasses.replace(GoalDemoConfig(), updates=100)):
+        runs = [train_config(config, kind, r, tmp_path) for kind in ("lattice", "paper") for _, r in config.ranges]
+        assert {t.updates for t in runs} == {config.updates} and all(t.updates % t.chunk == 0 for t in runs)
+    with pytest.raises(ValueError, match="multiple of chunk"):
+        from learn.goals.train import TrainConfig
+
+        TrainConfig(updates=160, chunk=100)
