@@ -22,12 +22,14 @@ import json
 from pathlib import Path
 
 import jax
+import numpy as np
 
 import envs
 from eval.criteria import CRITERIA, group_means, star_plot, summarise
 from eval.novel_rewards import NovelRewardConfig, adapt_and_evaluate
 from learn.cli import check_writable, run_cli
 from learn.crl.train import Trainer
+from learn.records import config_record, read_record, write_record
 
 
 def table_agents(agents: dict) -> list[tuple[str, str, list]]:
@@ -44,9 +46,14 @@ def table_agents(agents: dict) -> list[tuple[str, str, list]]:
 
 
 def novel_reward_table(agents: dict, out: Path, config: NovelRewardConfig = NovelRewardConfig(),
-                       adaptation_seeds: int = 1, log=print, title: str | None = None) -> dict:  # fmt: skip
+                       adaptation_seeds: int = 1, log=print, title: str | None = None,
+                       cache: Path | None = None) -> dict:  # fmt: skip
     """Adapt every agent of ``agents`` (``{name: [(CRLConfig, goal_space | None, TrainState), ...]}``, one entry
     per pretraining run, all on one env) to every reward of the env; write the JSON, markdown and star plot.
+
+    ``cache``: a folder keeping each adaptation's per-episode criteria (``<agent>_run<j>_seed<s>.json``, with what
+    made it: the agent's config and updates, the novel-reward config, the method), so that a table killed half
+    way continues with the adaptations it had not finished; an entry made by anything else is redone.
 
     Returns ``{"table": {reward: {"category", agent: {criterion: [mean, lo, hi]}}}, "groups": {"<agent> /
     <group>": {criterion: normalised group mean}}, "raw_groups": (the same, not normalised)}``.
@@ -72,7 +79,23 @@ def novel_reward_table(agents: dict, out: Path, config: NovelRewardConfig = Nove
             agent = Trainer(cfg, goal_space).agent(state, deterministic=False)
             for seed in range(adaptation_seeds):
                 key = jax.random.key(100 + j * adaptation_seeds + seed)
-                results.append(adapt_and_evaluate(agent, cfg.env, reward_names, key, config, method))
+                made_by = {"crl": config_record(cfg), "updates": int(state.updates), "novel": config_record(config),
+                           "method": method, "key": 100 + j * adaptation_seeds + seed}  # fmt: skip
+                path = None if cache is None else Path(cache) / f"{name}_run{j}_seed{seed}.json"
+                if path is not None and path.exists() and read_record(path).get("made_by") == made_by:
+                    saved = read_record(path)["criteria"]
+                    results.append({r: {c: np.asarray(v, np.float64) for c, v in saved[r].items()}
+                                    for r in reward_names})  # fmt: skip
+                    log(f"  {name} run {j} seed {seed}: finished earlier, kept")
+                    continue
+                result = adapt_and_evaluate(agent, cfg.env, reward_names, key, config, method)
+                # float64, as a cached entry reads back: a continued table equals an uninterrupted one
+                result = {r: {c: np.asarray(v, np.float64) for c, v in result[r].items()} for r in reward_names}
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    criteria = {r: {c: v.tolist() for c, v in result[r].items()} for r in reward_names}
+                    write_record(path, {"made_by": made_by, "criteria": criteria})
+                results.append(result)
         per_agent[name] = {r: summarise([res[r] for res in results]) for r in reward_names}
     table = {r: {"category": categories[r], **{a: per_agent[a][r] for a in per_agent}} for r in reward_names}
     means = {a: {r: {c: v[0] for c, v in rows[r].items()} for r in rows} for a, rows in per_agent.items()}

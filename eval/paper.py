@@ -2,8 +2,8 @@
 cpu|paper|toy] [--out runs/paper/<env>]``.
 
 Stages, each written under ``--out`` and never redone once finished (a run killed in the middle continues where
-it stopped: finished goal models and pretraining runs are kept, an interrupted pretraining run resumes from its
-last checkpoint):
+it stopped: finished goal models, pretraining runs and novel-reward adaptations (``novel_rewards_runs/``) are
+kept, an interrupted pretraining run resumes from its last checkpoint):
 
 1. ``goal_models``: the learned goal spaces (``lattice``, ``paper``) trained on the env's diverse data with
    ``content`` labels (``learn.goals.train``; ``goal_models/<kind>/``);
@@ -287,7 +287,8 @@ class PaperRun:
             agents.setdefault(name, []).append(load_run(self.out / "crl" / f"{name}_s{seed}"))
         novel = dataclasses.replace(cfg.novel)
         title = f"{type(cfg.env).name}: novel rewards ({cfg.seeds} pretraining seeds)"
-        result = novel_reward_table(agents, self.out, novel, log=self.log, title=title)
+        result = novel_reward_table(agents, self.out, novel, log=self.log, title=title,
+                                    cache=self.out / "novel_rewards_runs")  # a killed stage keeps finished agents
         return {"groups": result["groups"], "raw_groups": result["raw_groups"]}
 
 

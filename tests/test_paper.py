@@ -53,6 +53,14 @@ def test_pipeline_at_toy_size(env_name, tmp_path):
         assert {p: p.stat().st_mtime_ns for p in (tmp_path / "stages").iterdir()} == before
         with pytest.raises(ValueError, match="another config .*seeds"):
             run_toy(env_name, tmp_path, seeds=3)
+        # A novel-reward stage killed before its end continues from the adaptations it had finished.
+        (tmp_path / "stages" / "novel_rewards.json").unlink()
+        table = (tmp_path / "novel_rewards.json").read_text()
+        logs = []
+        PaperRun(make_preset(env_name, "toy"), tmp_path, log=logs.append).run()
+        kept = [line for line in logs if "finished earlier, kept" in line and " run " in line]
+        assert len(kept) == len(list((tmp_path / "novel_rewards_runs").iterdir())) == 2 * 4  # 4 agents x 2 seeds
+        assert (tmp_path / "novel_rewards.json").read_text() == table
 
 
 
