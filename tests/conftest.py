@@ -24,6 +24,23 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "slow: takes more than about 10 s on a 2-core CPU (skipped by make test-fast)")
 
 
+def pytest_sessionstart(session):
+    """Parse the in-process CLIs once, on the main thread, before any test starts background threads.
+
+    tyro reads the config classes' field docstrings with ``ast.parse`` at a class's first parse (then caches
+    them). CPython 3.11's AST conversion keeps its recursion counter per interpreter, not per thread: an
+    ``ast.parse`` racing another thread's raises ``SystemError: AST constructor recursion depth mismatch`` (seen
+    once in ``test_resume.py``'s parse, after checkpoint threads had run). Warming tyro's cache here keeps the
+    tests' parses off ``ast``."""
+    from learn.crl.run import parse as crl_parse
+    from learn.goals.train import parse as goal_parse
+
+    for env in ("gridworld", "maze", "fetchpush"):
+        crl_parse(["--env", env])
+        crl_parse(["--env", env, "--preset", "tiny"])
+    goal_parse([])
+
+
 PIPELINES = "test_paper.py::test_pipeline_at_toy_size"
 
 
