@@ -78,12 +78,14 @@ def novel_reward_table(agents: dict, out: Path, config: NovelRewardConfig = Nove
         for j, (cfg, goal_space, state) in enumerate(runs):
             agent = Trainer(cfg, goal_space).agent(state, deterministic=False)
             for seed in range(adaptation_seeds):
-                key = jax.random.key(100 + j * adaptation_seeds + seed)
+                key_seed = 100 + j * adaptation_seeds + seed
+                key = jax.random.key(key_seed)
                 made_by = {"crl": config_record(cfg), "updates": int(state.updates), "novel": config_record(config),
-                           "method": method, "key": 100 + j * adaptation_seeds + seed}  # fmt: skip
+                           "method": method, "key": key_seed}  # fmt: skip
                 path = None if cache is None else Path(cache) / f"{name}_run{j}_seed{seed}.json"
-                if path is not None and path.exists() and read_record(path).get("made_by") == made_by:
-                    saved = read_record(path)["criteria"]
+                entry = read_record(path) if path is not None and path.exists() else {}
+                if entry.get("made_by") == made_by:
+                    saved = entry["criteria"]
                     results.append({r: {c: np.asarray(v, np.float64) for c, v in saved[r].items()}
                                     for r in reward_names})  # fmt: skip
                     log(f"  {name} run {j} seed {seed}: finished earlier, kept")

@@ -264,13 +264,14 @@ class PaperRun:
             if (folder / "finished.json").exists():
                 self.log(f"  {name} seed {seed}: finished earlier, kept")
                 continue
-            if not has_checkpoint(folder / "ckpt"):  # killed before its first checkpoint: nothing to resume
+            resume = has_checkpoint(folder / "ckpt")
+            if not resume:  # killed before its first checkpoint: nothing to resume
                 shutil.rmtree(folder, ignore_errors=True)
             space, params = spaces.get(name, (None, None))
             crl = dataclasses.replace(base, env=cfg.env, goals=goals, train_goal_space=False, seed=seed)
             args = TrainArgs(crl=crl, out=folder, total_env_steps=cfg.pretrain_env_steps,
                              max_wall_s=cfg.pretrain_wall_s, eval_every=5, ckpt_every=5,
-                             resume=has_checkpoint(folder / "ckpt"))  # fmt: skip
+                             resume=resume)  # fmt: skip
             self.log(f"  {name} seed {seed}: pretraining ({'resumed' if args.resume else 'new'})")
             curve, _ = train(args, space, verbose=False, goal_params=params)
             write_record(folder / "finished.json", curve[-1])

@@ -140,7 +140,6 @@ class DataParallel:
         return tree if self.mesh is None else constrain(tree, split(self.mesh, tree, axis=1))
 
 
-
 COLLECTIVES = ("all-gather", "all-reduce", "reduce-scatter", "collective-permute", "all-to-all", "collective-broadcast")
 """HLO opcodes that make every device of a replica group wait for the others (and their ``-start`` forms)."""
 
