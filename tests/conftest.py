@@ -24,21 +24,32 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "slow: takes more than about 10 s on a 2-core CPU (skipped by make test-fast)")
 
 
-def pytest_sessionstart(session):
-    """Parse the in-process CLIs once, on the main thread, before any test starts background threads.
+def _serialise_ast_parse() -> None:
+    """Let one thread at a time run ``ast.parse`` in the test processes.
 
-    tyro reads the config classes' field docstrings with ``ast.parse`` at a class's first parse (then caches
-    them). CPython 3.11's AST conversion keeps its recursion counter per interpreter, not per thread: an
-    ``ast.parse`` racing another thread's raises ``SystemError: AST constructor recursion depth mismatch`` (seen
-    once in ``test_resume.py``'s parse, after checkpoint threads had run). Warming tyro's cache here keeps the
-    tests' parses off ``ast``."""
-    from learn.crl.run import parse as crl_parse
-    from learn.goals.train import parse as goal_parse
+    CPython 3.11.7 keeps the AST conversion's recursion counter per interpreter, not per thread: when another
+    thread's ``ast.parse`` runs while one is converting (a garbage collection inside the conversion runs Python
+    finalizers, which hand the GIL over), the first raises ``SystemError: AST constructor recursion depth mismatch``.
+    The suite meets it as follows: after a failed checkpoint read, tensorstore's own threads call into orbax's
+    closed event loop; pytest's unraisable-exception hook formats each error in that thread, and the traceback's
+    caret anchors are found with ``ast.parse``, while the main thread's tyro reads a config class's docstrings
+    with ``inspect.getsource``, which parses too (tyro's cache does not help: under pytest it recomputes one
+    cached entry in ten to check itself). CI failed this way twice in ``test_resume.py``. A user's CLI parses on
+    the main thread with no such hook, and is not exposed."""
+    import ast
+    import threading
 
-    for env in ("gridworld", "maze", "fetchpush"):
-        crl_parse(["--env", env])
-        crl_parse(["--env", env, "--preset", "tiny"])
-    goal_parse([])
+    lock = threading.RLock()  # re-entrant: a finalizer run inside one parse may parse again on the same thread
+    parse = ast.parse
+
+    def serialised_parse(*args, **kwargs):
+        with lock:
+            return parse(*args, **kwargs)
+
+    ast.parse = serialised_parse
+
+
+_serialise_ast_parse()
 
 
 PIPELINES = "test_paper.py::test_pipeline_at_toy_size"

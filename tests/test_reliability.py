@@ -140,3 +140,42 @@ def test_a_room_without_passage_is_refused():
     with pytest.raises(ValueError, match=r"not connected: 4 free cells \(rooms \['b'\]\)"):
         envs.make("gridworld", num_envs=2, layout=text)
     envs.make("gridworld", num_envs=2, layout=text.replace("#aa#bb#\n#aa", "#aa=bb#\n#aa", 1))  # with a passage
+
+
+def test_ast_parse_is_safe_across_threads():
+    """conftest serialises ``ast.parse`` (CPython 3.11.7's AST conversion shares its recursion counter between
+    threads). A garbage collection inside the main thread's parse runs a finalizer that has another thread parse
+    meanwhile (as tensorstore's threads do through pytest's unraisable hook): both parses must succeed. Without
+    the lock the main thread's raises ``SystemError: AST constructor recursion depth mismatch``."""
+    import ast
+    import gc
+    import threading
+
+    source = (Path(__file__).resolve().parents[1] / "learn" / "crl" / "config.py").read_text()
+    elsewhere = []
+
+    def parse_elsewhere():
+        elsewhere.append(type(ast.parse(source)).__name__)
+
+    class ParsesElsewhere:
+        def __del__(self):
+            if not hasattr(ParsesElsewhere, "thread"):
+                ParsesElsewhere.thread = threading.Thread(target=parse_elsewhere)
+                ParsesElsewhere.thread.start()
+                ParsesElsewhere.thread.join(timeout=0.5)  # with the lock it waits for the main thread's parse
+
+    def at_depth(n, f):  # the two parses start at different stack depths
+        return at_depth(n - 1, f) if n else f()
+
+    threshold = gc.get_threshold()
+    gc.collect()
+    gc.set_threshold(300)  # the next collection falls inside the parse's conversion, which allocates thousands
+    try:
+        a, b = ParsesElsewhere(), ParsesElsewhere()
+        a.other, b.other = b, a  # cyclic: only the collector frees them
+        del a, b
+        tree = at_depth(50, lambda: ast.parse(source))
+    finally:
+        gc.set_threshold(*threshold)
+    ParsesElsewhere.thread.join(timeout=30)
+    assert type(tree).__name__ == "Module" and elsewhere == ["Module"]
