@@ -96,6 +96,14 @@ def adapt_and_evaluate(agent: Agent, env_config, reward_names, key, config: Nove
     its goal space, or in observation space with the cosine baseline's generator for an observational agent;
     ``method``: ``optimise`` (the generator) or ``join`` (the space's join).
     """
+    return dict(adapt_each(agent, env_config, reward_names, key, config, method))
+
+
+def adapt_each(agent: Agent, env_config, reward_names, key, config: NovelRewardConfig = NovelRewardConfig(),
+               method: str = "optimise"):  # fmt: skip
+    """:func:`adapt_and_evaluate` one reward at a time: yields ``(reward, criteria per episode)`` as each finishes.
+    A reward's result depends only on ``key`` and the reward's index in the env, not on which others run with it,
+    so a caller may keep each as it comes and later run only the rest."""
     check_choice("method", method, ("optimise", "join"))
     obs_shape = envs.make(env_config).spec.obs_shape
     space, space_params = agent.goals.reward_space(obs_shape, agent.goal_params)
@@ -109,7 +117,6 @@ def adapt_and_evaluate(agent: Agent, env_config, reward_names, key, config: Nove
     all_names = list(env.rewards)
     per_round = config.num_envs * config.episode_length
     rounds = config.budget // per_round
-    results = {}
     for name in reward_names:
         index = all_names.index(name)
         k = jax.random.fold_in(key, index)
@@ -133,5 +140,4 @@ def adapt_and_evaluate(agent: Agent, env_config, reward_names, key, config: Nove
         if goal is None:
             goal = to_goals(env.sample_states(jax.random.fold_in(k, 99_999), 1).obs)[0]
         _, rew = evaluation(agent, space_params, goal, jax.random.fold_in(k, 10_000))
-        results[name] = episode_criteria(np.asarray(rew[..., index]).T)  # [E, T]
-    return results
+        yield name, episode_criteria(np.asarray(rew[..., index]).T)  # [E, T]

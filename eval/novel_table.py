@@ -26,7 +26,7 @@ import numpy as np
 
 import envs
 from eval.criteria import CRITERIA, group_means, star_plot, summarise
-from eval.novel_rewards import NovelRewardConfig, adapt_and_evaluate
+from eval.novel_rewards import NovelRewardConfig, adapt_each
 from learn.cli import check_writable, run_cli
 from learn.crl.train import Trainer
 from learn.records import config_record, read_record, write_record
@@ -45,15 +45,31 @@ def table_agents(agents: dict) -> list[tuple[str, str, list]]:
     return out
 
 
+def cached_criteria(path: Path | None, made_by: dict) -> dict:
+    """The rewards finished earlier in the cache entry at ``path`` (``{reward: {criterion: f64[E]}}``), if that
+    entry was made by ``made_by``; ``{}`` when there is none, it is unreadable (a write cut short) or another run
+    made it."""
+    if path is None or not path.exists():
+        return {}
+    try:
+        entry = read_record(path)
+    except ValueError:  # json.JSONDecodeError: a file cut short
+        return {}
+    if not isinstance(entry, dict) or entry.get("made_by") != made_by:
+        return {}
+    return {r: {c: np.asarray(v, np.float64) for c, v in crit.items()} for r, crit in entry["criteria"].items()}
+
+
 def novel_reward_table(agents: dict, out: Path, config: NovelRewardConfig = NovelRewardConfig(),
                        adaptation_seeds: int = 1, log=print, title: str | None = None,
                        cache: Path | None = None) -> dict:  # fmt: skip
     """Adapt every agent of ``agents`` (``{name: [(CRLConfig, goal_space | None, TrainState), ...]}``, one entry
     per pretraining run, all on one env) to every reward of the env; write the JSON, markdown and star plot.
 
-    ``cache``: a folder keeping each adaptation's per-episode criteria (``<agent>_run<j>_seed<s>.json``, with what
-    made it: the agent's config and updates, the novel-reward config, the method), so that a table killed half
-    way continues with the adaptations it had not finished; an entry made by anything else is redone.
+    ``cache``: a folder keeping each adaptation's per-episode criteria (``<agent>_run<j>_seed<s>.json``, written
+    after every reward, with what made it: the agent's config and updates, the novel-reward config, the method),
+    so that a table killed half way continues with the rewards it had not finished; an entry made by anything
+    else, or unreadable, is redone.
 
     Returns ``{"table": {reward: {"category", agent: {criterion: [mean, lo, hi]}}}, "groups": {"<agent> /
     <group>": {criterion: normalised group mean}}, "raw_groups": (the same, not normalised)}``.
@@ -83,21 +99,19 @@ def novel_reward_table(agents: dict, out: Path, config: NovelRewardConfig = Nove
                 made_by = {"crl": config_record(cfg), "updates": int(state.updates), "novel": config_record(config),
                            "method": method, "key": key_seed}  # fmt: skip
                 path = None if cache is None else Path(cache) / f"{name}_run{j}_seed{seed}.json"
-                entry = read_record(path) if path is not None and path.exists() else {}
-                if entry.get("made_by") == made_by:
-                    saved = entry["criteria"]
-                    results.append({r: {c: np.asarray(v, np.float64) for c, v in saved[r].items()}
-                                    for r in reward_names})  # fmt: skip
-                    log(f"  {name} run {j} seed {seed}: finished earlier, kept")
-                    continue
-                result = adapt_and_evaluate(agent, cfg.env, reward_names, key, config, method)
-                # float64, as a cached entry reads back: a continued table equals an uninterrupted one
-                result = {r: {c: np.asarray(v, np.float64) for c, v in result[r].items()} for r in reward_names}
-                if path is not None:
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    criteria = {r: {c: v.tolist() for c, v in result[r].items()} for r in reward_names}
-                    write_record(path, {"made_by": made_by, "criteria": criteria})
-                results.append(result)
+                done = cached_criteria(path, made_by)  # {reward: {criterion: f64[E]}} finished earlier
+                todo = [r for r in reward_names if r not in done]
+                if len(todo) < len(reward_names):
+                    log(f"  {name} run {j} seed {seed}: {len(reward_names) - len(todo)} of {len(reward_names)} "
+                        f"rewards finished earlier, kept")  # fmt: skip
+                for reward, criteria in adapt_each(agent, cfg.env, todo, key, config, method):
+                    # float64, as a cached entry reads back: a continued table equals an uninterrupted one
+                    done[reward] = {c: np.asarray(v, np.float64) for c, v in criteria.items()}
+                    if path is not None:
+                        path.parent.mkdir(parents=True, exist_ok=True)
+                        saved = {r: {c: v.tolist() for c, v in crit.items()} for r, crit in done.items()}
+                        write_record(path, {"made_by": made_by, "criteria": saved})
+                results.append(done)
         per_agent[name] = {r: summarise([res[r] for res in results]) for r in reward_names}
     table = {r: {"category": categories[r], **{a: per_agent[a][r] for a in per_agent}} for r in reward_names}
     means = {a: {r: {c: v[0] for c, v in rows[r].items()} for r in rows} for a, rows in per_agent.items()}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import types
 import typing
 from pathlib import Path
@@ -162,5 +163,10 @@ def read_record(path: Path, flag: str = "") -> dict:
 
 
 def write_record(path: Path, record) -> None:
-    """Write ``record`` as indented JSON (strict: no NaN or infinity, which JSON does not have)."""
-    Path(path).write_text(json.dumps(record, indent=1, allow_nan=False))
+    """Write ``record`` as indented JSON (strict: no NaN or infinity, which JSON does not have), atomically: a write
+    killed half way leaves the file as it was, never cut short."""
+    path = Path(path)
+    text = json.dumps(record, indent=1, allow_nan=False)
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(text)
+    os.replace(partial, path)

@@ -61,6 +61,18 @@ def test_pipeline_at_toy_size(env_name, tmp_path):
         kept = [line for line in logs if "finished earlier, kept" in line and " run " in line]
         assert len(kept) == len(list((tmp_path / "novel_rewards_runs").iterdir())) == 2 * 4  # 4 agents x 2 seeds
         assert (tmp_path / "novel_rewards.json").read_text() == table
+        # ... and from the rewards it had finished within an adaptation.
+        (tmp_path / "stages" / "novel_rewards.json").unlink()
+        entry_path = sorted((tmp_path / "novel_rewards_runs").iterdir())[0]
+        entry = json.loads(entry_path.read_text())
+        kept_rewards = list(entry["criteria"])[:2]
+        entry["criteria"] = {r: entry["criteria"][r] for r in kept_rewards}
+        entry_path.write_text(json.dumps(entry))
+        logs = []
+        PaperRun(make_preset(env_name, "toy"), tmp_path, log=logs.append).run()
+        assert f"2 of {len(env.rewards)} rewards finished earlier, kept" in "\n".join(logs)
+        assert set(json.loads(entry_path.read_text())["criteria"]) == set(env.rewards)
+        assert (tmp_path / "novel_rewards.json").read_text() == table
 
 
 
