@@ -88,22 +88,17 @@ def make_episodes(env, space, episode_length: int, rewards=None):
     return jax.jit(run)
 
 
-def adapt_and_evaluate(agent: Agent, env_config, reward_names, key, config: NovelRewardConfig = NovelRewardConfig(),
-                       method: str = "optimise") -> dict:  # fmt: skip
-    """Run the adaptation for each reward in ``reward_names`` and return ``{reward: criteria per episode}``.
+def adapt_each(agent: Agent, env_config, reward_names, key, config: NovelRewardConfig = NovelRewardConfig(),
+               method: str = "optimise"):  # fmt: skip
+    """Run the adaptation for each reward in ``reward_names``, yielding ``(reward, criteria per episode)`` as each
+    finishes (``dict(adapt_each(...))`` for all at once). A reward's result depends only on ``key`` and the reward's
+    index in the env, not on which others run with it, so a caller may keep each as it comes and later run only
+    the rest.
 
     ``agent``: the pretrained agent (``learn.crl.Trainer(config, goal_space).agent(state)``); rewards are encoded in
     its goal space, or in observation space with the cosine baseline's generator for an observational agent;
     ``method``: ``optimise`` (the generator) or ``join`` (the space's join).
     """
-    return dict(adapt_each(agent, env_config, reward_names, key, config, method))
-
-
-def adapt_each(agent: Agent, env_config, reward_names, key, config: NovelRewardConfig = NovelRewardConfig(),
-               method: str = "optimise"):  # fmt: skip
-    """:func:`adapt_and_evaluate` one reward at a time: yields ``(reward, criteria per episode)`` as each finishes.
-    A reward's result depends only on ``key`` and the reward's index in the env, not on which others run with it,
-    so a caller may keep each as it comes and later run only the rest."""
     check_choice("method", method, ("optimise", "join"))
     obs_shape = envs.make(env_config).spec.obs_shape
     space, space_params = agent.goals.reward_space(obs_shape, agent.goal_params)
