@@ -123,35 +123,47 @@ def traversal_levels(env) -> list[tuple[str, np.ndarray]]:
     return levels
 
 
-def traversal_figure(env, space, params, key, path: Path, num_samples: int = 10000) -> list[dict]:
-    """Join step by step from a single-position goal up to the most abstract goal; one heatmap panel per level.
+def traversal_figure(env, spaces: dict, key, path: Path, num_samples: int = 10000) -> dict[str, list[dict]]:
+    """Join step by step from a single-position goal up to the most abstract goal: one row of heatmap panels per
+    goal space of ``spaces`` (``{name: (space, params)}``), one panel per level, titled with the level's mean
+    energy inside and outside its cells.
 
     Each level's goal is the space's join of the goals of up to 512 samples in its cells (exact for the lattice;
-    gradient ascent with a minimality term against up to 512 samples outside for the paper's space). Returns per
-    level the mean energy inside and outside its cells.
+    gradient ascent with a minimality term against up to 512 samples outside for the paper's spaces). Every space
+    sees the same samples. Returns ``{name: [{"level", "energy_inside", "energy_outside"}, ...]}``.
     """
+    if not spaces:
+        raise ValueError("traversal_figure needs at least one goal space")
     k_sample, k_join = jax.random.split(key)
     states = env.sample_states(k_sample, num_samples)
-    goals = single_goals(space, params, states.obs)
     cells = np.asarray(env.cell_index(states.pos))
     levels = traversal_levels(env)
     top = env.top_down()
-    fig, axes = plt.subplots(1, len(levels), figsize=(3.2 * len(levels), 3.4))
-    summary = []
-    for i, (ax, (title, mask)) in enumerate(zip(axes, levels)):
-        member = mask.reshape(-1)[cells]
-        pick = np.concatenate([np.flatnonzero(member)[:512], np.flatnonzero(~member)[:512]])
-        joined, _ = space.join(params, goals[pick], jax.random.fold_in(k_join, i), mask=jnp.asarray(member[pick]))
-        e = np.asarray(space.energy(params, goals, joined[None]))
-        draw_top_down(ax, top, top.mean(np.asarray(states.pos), e), vmin=0, vmax=1)
-        ax.contour(np.arange(env.width) + 0.5, np.arange(env.height) + 0.5, mask.astype(float), levels=[0.5],
-                   colors="red", linewidths=1)  # fmt: skip
-        ax.set_title(title, fontsize=9)
-        summary.append({"level": title, "energy_inside": float(e[member].mean()),
-                        "energy_outside": float(e[~member].mean()) if (~member).any() else None})  # fmt: skip
-    fig.suptitle(f"Traversing the hierarchy ({space.kind}): E(g_obs, join of the level's cells); red: its cells")
+    fig, axes = plt.subplots(len(spaces), len(levels), figsize=(3.2 * len(levels), 3.6 * len(spaces)),
+                             squeeze=False)  # fmt: skip
+    out = {}
+    for row, (name, (space, params)) in zip(axes, spaces.items()):
+        goals = single_goals(space, params, states.obs)
+        summary = []
+        for i, (ax, (title, mask)) in enumerate(zip(row, levels)):
+            member = mask.reshape(-1)[cells]
+            pick = np.concatenate([np.flatnonzero(member)[:512], np.flatnonzero(~member)[:512]])
+            joined, _ = space.join(params, goals[pick], jax.random.fold_in(k_join, i),
+                                   mask=jnp.asarray(member[pick]))  # fmt: skip
+            e = np.asarray(space.energy(params, goals, joined[None]))
+            draw_top_down(ax, top, top.mean(np.asarray(states.pos), e), vmin=0, vmax=1)
+            ax.contour(np.arange(env.width) + 0.5, np.arange(env.height) + 0.5, mask.astype(float), levels=[0.5],
+                       colors="red", linewidths=1)  # fmt: skip
+            inside = float(e[member].mean())
+            outside = float(e[~member].mean()) if (~member).any() else None
+            ax.set_title(f"{name}: {title}\nE inside {inside:.2f}"
+                         + (f", outside {outside:.2f}" if outside is not None else ""), fontsize=9)  # fmt: skip
+            summary.append({"level": title, "energy_inside": inside, "energy_outside": outside})
+        out[name] = summary
+    fig.suptitle("Traversing the hierarchy: E(g_obs, join of the level's cells) per goal space; red: the level's "
+                 "cells")  # fmt: skip
     save(fig, path)
-    return summary
+    return out
 
 
 def write_json(path: Path, data) -> None:

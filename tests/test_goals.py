@@ -283,6 +283,29 @@ def test_lattice_gradients_do_not_depend_on_the_labelling():
         assert max(jax.tree.leaves(diff)) == 0.0, (labels, diff)
 
 
+def test_traversal_figure_rows_per_goal_space(tmp_path):
+    """The traversal figure (paper Figure 1) draws one row per space on the same samples. The lattice's join is
+    exact: every observation of a level is under its join (energy exactly 1 inside), trained or not."""
+    from eval.goal_demo import GoalDemoConfig
+    from eval.goal_eval import traversal_figure, traversal_levels
+
+    env = envs.make("gridworld")
+    lattice = make_goal_space(small_config("lattice"), env.spec.obs_shape)
+    spaces = {"lattice": (lattice, lattice.init(jax.random.key(0))),
+              "observational": (make_goal_space(ObservationalConfig(), env.spec.obs_shape), {})}  # fmt: skip
+    out = traversal_figure(env, spaces, jax.random.key(1), tmp_path / "traversal.png", num_samples=2000)
+    levels = [title for title, _ in traversal_levels(env)]
+    assert list(out) == ["lattice", "observational"] and (tmp_path / "traversal.png").stat().st_size > 0
+    assert all([row["level"] for row in rows] == levels for rows in out.values())
+    assert all(row["energy_inside"] == pytest.approx(1.0, abs=1e-6) for row in out["lattice"])
+    assert out["lattice"][-1]["energy_outside"] is None  # "everything" has no outside
+    with pytest.raises(ValueError, match="at least one goal space"):
+        traversal_figure(env, {}, jax.random.key(1), tmp_path / "none.png")
+    for bad in (("paper",), ("lattice", "lattice"), ("lattice", "ours")):
+        with pytest.raises(ValueError, match="spaces must be distinct names"):
+            GoalDemoConfig(spaces=bad)
+
+
 def test_state_labels_need_state_ids():
     with pytest.raises(ValueError, match="observation ids"):
         trajectory_ids("state", jnp.zeros((2, 3, 4)), 1, None)

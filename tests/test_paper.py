@@ -93,7 +93,9 @@ def test_the_demos_goal_model_runs_are_valid_configs(tmp_path):
     from eval.goal_demo import GoalDemoConfig, train_config
 
     for config in (GoalDemoConfig(), dataclasses.replace(GoalDemoConfig(), updates=100)):
-        runs = [train_config(config, kind, r, tmp_path) for kind in ("lattice", "paper") for _, r in config.ranges]
+        runs = [train_config(config, kind, r, tmp_path) for kind in ("lattice", "paper", "paper_usage")
+                for _, r in config.ranges]  # fmt: skip
+        assert [type(t.goal_space).kind for t in runs[::2]] == ["lattice", "paper", "paper_usage"]
         assert {t.updates for t in runs} == {config.updates} and all(t.updates % t.chunk == 0 for t in runs)
     with pytest.raises(ValueError, match="multiple of chunk"):
         from learn.goals.train import TrainConfig
