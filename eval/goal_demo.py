@@ -52,6 +52,10 @@ class GoalDemoConfig:
     labels: Labels = "content"
     """The labelling of the goal models' training pairs (``learn/goals/labels.py``)."""
     seed: int = 0
+    traverse_every_space: bool = False
+    """Draw the traversal figure for every trained space (a row each); otherwise for the lattice alone. The paper
+    spaces' gradient join costs about a minute per space on this CPU (5 levels, 8 starts x 200 ascent steps),
+    which ``make demo`` cannot spend within its 15 minutes; ``python -m eval.goal_demo`` draws them all."""
 
     def __post_init__(self):
         spaces = tuple(self.spaces)
@@ -106,8 +110,9 @@ def run_goal_demo(out: Path, config: GoalDemoConfig = GoalDemoConfig(), log=prin
                 spaces["lattice_optimise"] = (space, params, None)
             else:
                 spaces[kind] = (space, params, None)
-        log(f"{range_name}: traversing the hierarchy in {', '.join(trained)}")
-        traversal = traversal_figure(make_env(tcfg), trained, jax.random.key(config.seed), folder / "traversal.png")
+        traversed = trained if config.traverse_every_space else {"lattice": trained["lattice"]}
+        log(f"{range_name}: traversing the hierarchy in {', '.join(traversed)}")
+        traversal = traversal_figure(make_env(tcfg), traversed, jax.random.key(config.seed), folder / "traversal.png")
         env = envs.make("gridworld", max_range=max_range)
         spaces["observational"] = (make_goal_space(ObservationalConfig(), env.spec.obs_shape), {}, None)
         log(f"{range_name}: encoding {len(env.rewards)} rewards into goals of {len(spaces)} goal spaces")
@@ -144,7 +149,7 @@ def main(argv: list[str] | None = None) -> None:
 
     def work():
         config = GoalDemoConfig(updates=args.updates, spaces=tuple(args.spaces), labels=args.labels,
-                                seed=args.seed)  # fmt: skip
+                                seed=args.seed, traverse_every_space=True)  # fmt: skip
         if args.long_range_only:
             config = dataclasses.replace(config, ranges=config.ranges[:1])
         check_writable(args.out)
