@@ -287,7 +287,7 @@ class PaperRun:
         for name, _, seed in self.agent_specs():
             agents.setdefault(name, []).append(load_run(self.out / "crl" / f"{name}_s{seed}"))
         novel = dataclasses.replace(cfg.novel)
-        title = f"{type(cfg.env).name}: novel rewards ({cfg.seeds} pretraining seeds)"
+        title = f"{type(cfg.env).name}: novel rewards ({cfg.seeds} pretraining seed{'s' if cfg.seeds != 1 else ''})"
         result = novel_reward_table(agents, self.out, novel, log=self.log, title=title,
                                     cache=self.out / "novel_rewards_runs")  # a killed stage keeps finished agents
         return {"groups": result["groups"], "raw_groups": result["raw_groups"]}
