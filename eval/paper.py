@@ -3,7 +3,7 @@ cpu|paper|toy] [--out runs/paper/<env>]``.
 
 Stages, each written under ``--out`` and never redone once finished (a run killed in the middle continues where
 it stopped: finished goal models, pretraining runs and novel-reward adaptations (``novel_rewards_runs/``) are
-kept, an interrupted pretraining run resumes from its last checkpoint):
+kept, an interrupted goal model or pretraining run resumes from its last checkpoint):
 
 1. ``goal_models``: the learned goal spaces (``lattice``, ``paper``) trained on the env's diverse data with
    ``content`` labels (``learn.goals.train``; ``goal_models/<kind>/``);
@@ -45,7 +45,7 @@ from learn.cli import check_writable, run_cli
 from learn.crl import CRLConfig, preset
 from learn.crl.run import TrainArgs, load_run, train
 from learn.goals import LatticeConfig, ObservationalConfig, PaperConfig, RewardEncodingConfig, make_goal_space
-from learn.goals.train import TrainConfig, default_config, load_goal_model
+from learn.goals.train import RUN_STATE, TrainConfig, default_config, load_goal_model
 from learn.goals.train import train as train_goal_model
 from learn.records import config_differences, config_record, read_record, write_record
 
@@ -190,16 +190,19 @@ class PaperRun:
         return results
 
     def goal_models(self) -> dict:
-        """Train (or keep, where finished) each learned goal space."""
+        """Train (or keep, where finished, or resume, where killed after a checkpoint) each learned goal space."""
         out = {}
         for kind in ("lattice", "paper"):
             folder = self.out / "goal_models" / kind
             if (folder / "goal_config.json").exists():
                 self.log(f"  {kind}: finished earlier, kept")
                 continue
-            shutil.rmtree(folder, ignore_errors=True)  # an interrupted run has no resume: start it again
+            resume = has_checkpoint(folder / RUN_STATE)  # killed after a checkpoint: continue from it
+            if not resume:
+                shutil.rmtree(folder, ignore_errors=True)  # killed before its first checkpoint: start again
             train_config = self._goal_train_config(kind, folder)
-            _, _, history = train_goal_model(train_config, log=lambda m, k=kind: self.log(f"  {k}: {m}"))
+            _, _, history = train_goal_model(train_config, log=lambda m, k=kind: self.log(f"  {k}: {m}"),
+                                             resume=resume)  # fmt: skip
             out[kind] = {"updates": train_config.updates, **history[-1]["diagnostics"]}
         return out
 

@@ -3,6 +3,7 @@ file and the flag), outputs never overwritten, nothing written before a refusal,
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -10,6 +11,7 @@ import sys
 from pathlib import Path
 
 import jax
+import numpy as np
 import pytest
 
 import envs
@@ -47,6 +49,45 @@ def test_goal_model_is_never_overwritten(goal_model):
     with pytest.raises(ValueError, match="already holds a run .*nothing was overwritten"):
         train(config, log=lambda _: None)
     assert {p.name: p.stat().st_mtime_ns for p in goal_model.iterdir()} == before
+
+
+def test_killed_goal_model_run_resumes_to_the_uninterrupted_result(goal_model, tmp_path):
+    """A goal-model run killed after its checkpoint at update 2 (here: its log raises at update 4) continues with
+    ``resume=True`` to the parameters and history of the run that was never stopped, bit for bit; the finished
+    run drops its ``ckpt/``. Resuming a finished run, or a folder with no checkpoint, is refused; a new run over
+    an unfinished one is refused with the hint to resume."""
+    from learn.checkpoint import load_params
+
+    config = TrainConfig(env=envs.make_config("gridworld", layout="one_room"), goal_space=SMALL_LATTICE,
+                         out=tmp_path / "run", **dict(TINY_GOALS, updates=6, eval_every=2))  # fmt: skip
+    reference = dataclasses.replace(config, out=tmp_path / "reference")
+    _, ref_params, ref_history = train(reference, log=lambda _: None)
+
+    def dies_at_update_4(line):
+        if line.startswith("update 4:"):
+            raise KeyboardInterrupt("killed")
+
+    with pytest.raises(KeyboardInterrupt):
+        train(config, log=dies_at_update_4)
+    assert not (config.out / "goal_config.json").exists() and (config.out / "ckpt" / "2").is_dir()
+    with pytest.raises(ValueError, match="pass --resume to continue an unfinished run"):
+        train(config, log=lambda _: None)
+    lines = []
+    _, params, history = train(config, log=lines.append, resume=True)
+    assert lines[1] == "resumed from update 2" or lines[1].startswith("resumed from update 2 ")
+    same = jax.tree.map(lambda a, b: bool(np.array_equal(np.asarray(a), np.asarray(b))), params, ref_params)
+    assert all(jax.tree.leaves(same))
+    timing = ("wall_s", "updates_per_s")
+    assert [{k: v for k, v in row.items() if k not in timing} for row in history] == [
+        {k: v for k, v in row.items() if k not in timing} for row in ref_history]  # fmt: skip
+    saved = load_params(config.out / "checkpoint", ref_params)
+    assert all(jax.tree.leaves(jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), saved, ref_params)))
+    assert not (config.out / "ckpt").exists()
+    with pytest.raises(ValueError, match="holds a finished goal model"):
+        train(config, log=lambda _: None, resume=True)
+    with pytest.raises(ValueError, match="no goal-model run to resume"):
+        train(dataclasses.replace(config, out=tmp_path / "empty"), log=lambda _: None, resume=True)
+    assert not (tmp_path / "empty").exists()
 
 
 def test_diagnostics_are_strict_json(goal_model):

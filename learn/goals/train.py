@@ -6,7 +6,10 @@ observations alone; ``temporal``, the paper's; ``state``, the simulator's ids, a
 training draws subset pairs labelled by exact containment of those ids (``pairs.py``). Diagnostics on held-out
 trajectories are logged to TensorBoard and written to ``diagnostics.json``; the parameters are saved with orbax
 (``checkpoint/``) beside ``goal_config.json``, ``history.json`` and ``summary.json``. An output folder that
-already holds a goal model is refused: nothing is overwritten.
+already holds a goal model is refused: nothing is overwritten. At every diagnostics point the whole train state
+(parameters, optimiser state, history) is checkpointed in ``ckpt/``: ``--resume`` continues a killed run from
+its last one (``python -m learn.goals.train ... --resume``, with the same flags), to the result the uninterrupted
+run gives.
 
 ``--env`` picks the env and its default sizes (images and vectors differ: ``default_config``), ``--goal-space`` the
 kind (``lattice``, ``paper``, ``paper_usage``, ``observational``); every other flag overrides a field:
@@ -16,6 +19,7 @@ kind (``lattice``, ``paper``, ``paper_usage``, ``observational``); every other f
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import time
 from pathlib import Path
 from typing import Annotated
@@ -28,7 +32,15 @@ import tyro
 
 import envs
 from envs.checks import check_bool, check_choice, check_int, check_positive_int, set_field
-from learn.checkpoint import load_params, refuse_existing, save_params
+from learn.checkpoint import (
+    has_checkpoint,
+    load_params,
+    open_manager,
+    refuse_existing,
+    restore_checkpoint,
+    save_checkpoint,
+    save_params,
+)
 from learn.cli import check_writable, run_cli
 from learn.goals import GoalConfig, LatticeConfig, make_goal_config, make_goal_space
 from learn.goals.config import goal_config_from_record, goal_config_record
@@ -40,6 +52,8 @@ from learn.records import config_record, from_record, read_record, write_record
 
 OUTPUTS = ("goal_config.json", "checkpoint", "history.json", "summary.json", "diagnostics.json")
 """What a finished run writes; a folder holding any of them is refused as an output."""
+RUN_STATE = "ckpt"
+"""The folder of an unfinished run's checkpoints (``--resume`` continues from the latest)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,14 +174,29 @@ def make_update(space, config: TrainConfig):
     return tx, update
 
 
-def train(config: TrainConfig, log=print):
+def resume_record(config: TrainConfig) -> dict:
+    """The part of ``config``'s record a resumed run must match: everything but where it writes and whether it
+    shows a progress bar."""
+    return {k: v for k, v in config_record(config).items() if k not in ("out", "progress")}
+
+
+def train(config: TrainConfig, log=print, resume: bool = False):
     """Train and return ``(space, params, history)``; writes TensorBoard scalars, ``diagnostics.json``,
     ``history.json``, ``summary.json`` (data size and time, updates/s), ``goal_config.json`` (the space's config;
-    ``config.json`` the whole run's) and an orbax checkpoint under ``config.out``."""
+    ``config.json`` the whole run's) and an orbax checkpoint under ``config.out``. ``resume``: continue the
+    unfinished run in ``config.out`` (its ``ckpt/``, made with the same config) from its last checkpoint."""
     from tensorboardX import SummaryWriter
 
-    refuse_existing(config.out, OUTPUTS)
-    check_writable(config.out)
+    out = config.out
+    if resume:
+        if (out / "goal_config.json").exists():
+            raise ValueError(f"--resume: {out} holds a finished goal model; there is nothing to resume")
+        if not has_checkpoint(out / RUN_STATE):
+            raise ValueError(f"--resume: {out} holds no goal-model run to resume (no checkpoint in "
+                             f"{out / RUN_STATE}); drop --resume to start one there")  # fmt: skip
+    else:
+        refuse_existing(out, OUTPUTS + (RUN_STATE,), resume_hint="pass --resume to continue an unfinished run, or ")
+    check_writable(out)
     env = make_env(config)
     space = make_goal_space(config.goal_space, env.spec.obs_shape)
     key = jax.random.key(config.seed)
@@ -184,46 +213,64 @@ def train(config: TrainConfig, log=print):
     params = space.init(k_init)
     tx, update = make_update(space, config)
     opt_state = tx.init(params)
-    writer = SummaryWriter(str(config.out / "tb"))
+    record = resume_record(config)
+    manager = open_manager(out / RUN_STATE)
     history = []
+    step, wall_offset = 0, 0.0
+    if resume:
+        try:
+            step = manager.latest_step()
+            (params, opt_state), meta = restore_checkpoint(manager, step, jax.eval_shape(lambda: (params, opt_state)),
+                                                           record)  # fmt: skip
+        except ValueError:
+            manager.close()
+            raise
+        history, wall_offset = list(meta["curve"]), float(meta["wall_s"])
+        log(f"resumed from update {step} ({wall_offset:.0f} s)")
+    writer = SummaryWriter(str(out / "tb"))
     train_s = []  # wall time of each chunk of updates, without diagnostics
-    start = time.perf_counter()
+    start = time.perf_counter() - wall_offset
     progress = _Progress(config)
-    step = 0
-    for i in range(config.updates // config.chunk):
-        t0 = time.perf_counter()
-        params, opt_state, metrics = update(params, opt_state, jnp.int32(step), jax.random.fold_in(k_train, i),
-                                            obs, ids)  # fmt: skip
-        metrics = {k: float(v) for k, v in metrics.items()}
-        train_s.append(time.perf_counter() - t0)
-        step += config.chunk
-        for k, v in metrics.items():
-            writer.add_scalar(f"train/{k}", v, step)
-        row = {"update": step, "wall_s": time.perf_counter() - start, "updates_per_s": config.chunk / train_s[-1],
-               **metrics}  # fmt: skip
-        if step % config.eval_every == 0 or step == config.updates:
-            diag = run_diagnostics(space, params, world, held_obs, held_ids, held_state,
-                                   jax.random.fold_in(k_diag, step))  # fmt: skip
-            row["diagnostics"] = diag
-            for k, v in _flatten(diag).items():
-                writer.add_scalar(f"diag/{k}", v, step)
-            log(_diagnostics_line(step, metrics, diag))
-        history.append(row)
-        progress.update(step, metrics)
+    try:
+        for i in range(step // config.chunk, config.updates // config.chunk):
+            t0 = time.perf_counter()
+            params, opt_state, metrics = update(params, opt_state, jnp.int32(step), jax.random.fold_in(k_train, i),
+                                                obs, ids)  # fmt: skip
+            metrics = {k: float(v) for k, v in metrics.items()}
+            train_s.append(time.perf_counter() - t0)
+            step += config.chunk
+            for k, v in metrics.items():
+                writer.add_scalar(f"train/{k}", v, step)
+            row = {"update": step, "wall_s": time.perf_counter() - start, "updates_per_s": config.chunk / train_s[-1],
+                   **metrics}  # fmt: skip
+            if step % config.eval_every == 0 or step == config.updates:
+                diag = run_diagnostics(space, params, world, held_obs, held_ids, held_state,
+                                       jax.random.fold_in(k_diag, step))  # fmt: skip
+                row["diagnostics"] = diag
+                for k, v in _flatten(diag).items():
+                    writer.add_scalar(f"diag/{k}", v, step)
+                log(_diagnostics_line(step, metrics, diag))
+            history.append(row)
+            progress.update(step, metrics)
+            if step % config.eval_every == 0 and step < config.updates:
+                save_checkpoint(manager, step, (params, opt_state), record, row["wall_s"], history)
+    finally:
+        manager.close()
     progress.close()
     writer.close()
-    steady = train_s[1:] or train_s  # the first chunk includes compilation
+    steady = train_s[1:] or train_s  # the first chunk (of this process) includes compilation
     summary = {"env": env.name, "goal_space": space.kind, "labels": config.labels, "updates": step,
                "data_s": data_s, "data_mib": data_bytes / 2**20, "first_chunk_s": train_s[0],
                "wall_s": time.perf_counter() - start,
                "updates_per_s": config.chunk * len(steady) / sum(steady)}  # fmt: skip
     log(f"{step} updates in {summary['wall_s']:.0f} s ({summary['updates_per_s']:.2f} updates/s after compiling)")
-    write_record(config.out / "diagnostics.json", history[-1]["diagnostics"])
-    write_record(config.out / "history.json", history)
-    write_record(config.out / "summary.json", summary)
-    write_record(config.out / "config.json", config_record(config))
-    save_params(config.out / "checkpoint", params)
-    write_record(config.out / "goal_config.json", goal_config_record(config.goal_space))  # last: marks it complete
+    write_record(out / "diagnostics.json", history[-1]["diagnostics"])
+    write_record(out / "history.json", history)
+    write_record(out / "summary.json", summary)
+    write_record(out / "config.json", config_record(config))
+    save_params(out / "checkpoint", params)
+    write_record(out / "goal_config.json", goal_config_record(config.goal_space))  # last: marks it complete
+    shutil.rmtree(out / RUN_STATE, ignore_errors=True)  # finished: the run's state is the model now
     return space, params, history
 
 
@@ -315,8 +362,13 @@ def parse(argv: list[str] | None = None) -> TrainConfig:
 
 
 def main(argv: list[str] | None = None):
-    """CLI entry point: the last line a user sees on a refusal is its reason."""
-    run_cli(lambda: train(parse(argv)))
+    """CLI entry point (``--resume`` continues an unfinished run in ``--out``): the last line a user sees on a
+    refusal is its reason."""
+    import sys
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    resume = "--resume" in argv
+    run_cli(lambda: train(parse([a for a in argv if a != "--resume"]), resume=resume))
 
 
 if __name__ == "__main__":
