@@ -59,7 +59,7 @@ def test_killed_goal_model_run_resumes_to_the_uninterrupted_result(goal_model, t
     from learn.checkpoint import load_params
 
     config = TrainConfig(env=envs.make_config("gridworld", layout="one_room"), goal_space=SMALL_LATTICE,
-                         out=tmp_path / "run", **dict(TINY_GOALS, updates=6, eval_every=2))  # fmt: skip
+                         out=tmp_path / "run", **dict(TINY_GOALS, updates=6, eval_every=2), ckpt_every=2)  # fmt: skip
     reference = dataclasses.replace(config, out=tmp_path / "reference")
     _, ref_params, ref_history = train(reference, log=lambda _: None)
 

@@ -6,7 +6,7 @@ observations alone; ``temporal``, the paper's; ``state``, the simulator's ids, a
 training draws subset pairs labelled by exact containment of those ids (``pairs.py``). Diagnostics on held-out
 trajectories are logged to TensorBoard and written to ``diagnostics.json``; the parameters are saved with orbax
 (``checkpoint/``) beside ``goal_config.json``, ``history.json`` and ``summary.json``. An output folder that
-already holds a goal model is refused: nothing is overwritten. At every diagnostics point the whole train state
+already holds a goal model is refused: nothing is overwritten. Every ``--ckpt-every`` updates the whole train state
 (parameters, optimiser state, history) is checkpointed in ``ckpt/``: ``--resume`` continues a killed run from
 its last one (``python -m learn.goals.train ... --resume``, with the same flags), to the result the uninterrupted
 run gives.
@@ -79,6 +79,9 @@ class TrainConfig:
     loop_updates: bool | None = None
     """Loop over updates in Python (``True``) rather than scan them (``False``, ``None``: ``learn/loops.py``)."""
     eval_every: int = 1000
+    ckpt_every: int = 500
+    """Updates between checkpoints of the whole train state in ``ckpt/`` (at the end of the chunk that reaches a
+    multiple; ``--resume`` continues from the latest)."""
     seed: int = 0
     out: Path = Path("runs/goal_model")
     progress: bool = True
@@ -88,7 +91,7 @@ class TrainConfig:
             raise ValueError(f"env must be an env config ({', '.join(envs.CONFIGS)}), got {self.env!r}")
         check_choice("labels", self.labels, LABELS)
         for what in ("num_trajectories", "heldout_trajectories", "trajectories_per_update", "updates", "chunk",
-                     "eval_every"):  # fmt: skip
+                     "eval_every", "ckpt_every"):  # fmt: skip
             set_field(self, what, check_positive_int(what, getattr(self, what)))
         set_field(self, "trajectory_length", check_int("trajectory_length", self.trajectory_length, 2))
         set_field(self, "seed", check_int("seed", self.seed, 0))
@@ -175,9 +178,9 @@ def make_update(space, config: TrainConfig):
 
 
 def resume_record(config: TrainConfig) -> dict:
-    """The part of ``config``'s record a resumed run must match: everything but where it writes and whether it
-    shows a progress bar."""
-    return {k: v for k, v in config_record(config).items() if k not in ("out", "progress")}
+    """The part of ``config``'s record a resumed run must match: everything but where it writes, how often it
+    checkpoints and whether it shows a progress bar."""
+    return {k: v for k, v in config_record(config).items() if k not in ("out", "progress", "ckpt_every")}
 
 
 def train(config: TrainConfig, log=print, resume: bool = False):
@@ -252,7 +255,7 @@ def train(config: TrainConfig, log=print, resume: bool = False):
                 log(_diagnostics_line(step, metrics, diag))
             history.append(row)
             progress.update(step, metrics)
-            if step % config.eval_every == 0 and step < config.updates:
+            if step // config.ckpt_every > (step - config.chunk) // config.ckpt_every and step < config.updates:
                 save_checkpoint(manager, step, (params, opt_state), record, row["wall_s"], history)
     finally:
         manager.close()
