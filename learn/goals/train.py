@@ -79,6 +79,7 @@ class TrainConfig:
     loop_updates: bool | None = None
     """Loop over updates in Python (``True``) rather than scan them (``False``, ``None``: ``learn/loops.py``)."""
     eval_every: int = 1000
+    """Updates between diagnostics (at the end of the chunk that reaches a multiple, and at the end)."""
     ckpt_every: int = 500
     """Updates between checkpoints of the whole train state in ``ckpt/`` (at the end of the chunk that reaches a
     multiple; ``--resume`` continues from the latest)."""
@@ -246,7 +247,7 @@ def train(config: TrainConfig, log=print, resume: bool = False):
                 writer.add_scalar(f"train/{k}", v, step)
             row = {"update": step, "wall_s": time.perf_counter() - start, "updates_per_s": config.chunk / train_s[-1],
                    **metrics}  # fmt: skip
-            if step % config.eval_every == 0 or step == config.updates:
+            if step // config.eval_every > (step - config.chunk) // config.eval_every or step == config.updates:
                 diag = run_diagnostics(space, params, world, held_obs, held_ids, held_state,
                                        jax.random.fold_in(k_diag, step))  # fmt: skip
                 row["diagnostics"] = diag
