@@ -61,7 +61,10 @@ def test_killed_goal_model_run_resumes_to_the_uninterrupted_result(goal_model, t
     config = TrainConfig(env=envs.make_config("gridworld", layout="one_room"), goal_space=SMALL_LATTICE,
                          out=tmp_path / "run", **dict(TINY_GOALS, updates=6, eval_every=2), ckpt_every=2)  # fmt: skip
     reference = dataclasses.replace(config, out=tmp_path / "reference")
-    _, ref_params, ref_history = train(reference, log=lambda _: None)
+    seen = []
+    _, ref_params, ref_history = train(reference, log=lambda _: None,
+                                       on_diagnostics=lambda step, space, params, diag: seen.append(step))  # fmt: skip
+    assert seen == [2, 4, 6]  # every eval_every updates, with the space's parameters (eval.goal_curve's hook)
 
     def dies_at_update_4(line):
         if line.startswith("update 4:"):

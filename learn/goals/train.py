@@ -184,11 +184,13 @@ def resume_record(config: TrainConfig) -> dict:
     return {k: v for k, v in config_record(config).items() if k not in ("out", "progress", "ckpt_every")}
 
 
-def train(config: TrainConfig, log=print, resume: bool = False):
+def train(config: TrainConfig, log=print, resume: bool = False, on_diagnostics=None):
     """Train and return ``(space, params, history)``; writes TensorBoard scalars, ``diagnostics.json``,
     ``history.json``, ``summary.json`` (data size and time, updates/s), ``goal_config.json`` (the space's config;
     ``config.json`` the whole run's) and an orbax checkpoint under ``config.out``. ``resume``: continue the
-    unfinished run in ``config.out`` (its ``ckpt/``, made with the same config) from its last checkpoint."""
+    unfinished run in ``config.out`` (its ``ckpt/``, made with the same config) from its last checkpoint.
+    ``on_diagnostics(step, space, params, diagnostics)``: called at every diagnostics point (e.g. to score the
+    space on rewards), before that point's checkpoint: after a resume it may be called again for a step."""
     from tensorboardX import SummaryWriter
 
     out = config.out
@@ -254,6 +256,8 @@ def train(config: TrainConfig, log=print, resume: bool = False):
                 for k, v in _flatten(diag).items():
                     writer.add_scalar(f"diag/{k}", v, step)
                 log(_diagnostics_line(step, metrics, diag))
+                if on_diagnostics is not None:
+                    on_diagnostics(step, space, params, diag)
             history.append(row)
             progress.update(step, metrics)
             if step // config.ckpt_every > (step - config.chunk) // config.ckpt_every and step < config.updates:

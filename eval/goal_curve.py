@@ -1,0 +1,106 @@
+"""One goal space's learning curve, with reward encoding at every point: ``python -m eval.goal_curve
+[--goal-space paper] [--updates 6250] [--every 500] [--out runs/goal_curve/gridworld_paper] [--resume]``.
+
+Trains the space on GridWorld's diverse data (``learn.goals.train``: content labels, the long-range LiDAR) and at
+every ``--every`` updates records its diagnostics (distinct codes, held-out pair accuracy per pair kind) and its
+reward-encoding AUC (every reward encoded from diverse states by the paper's generator, or by the lattice's exact
+join, scored on held-out states; category means) in ``curve.json``, drawn in ``curve.png``. The defaults take
+the paper's space through its whole warm-up (50,000 env steps at 16 per update: 3,125 updates) and as long
+again. The run checkpoints as it goes: ``--resume`` continues a killed one (the curve keeps its points).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import jax
+
+import envs
+from eval.goal_eval import category_means, reward_encoding, write_json
+from eval.plots import plt, save
+from learn.cli import check_writable, run_cli
+from learn.goals import RewardEncodingConfig, make_goal_config
+from learn.goals.labels import LABELS
+from learn.goals.train import TrainConfig, train
+from learn.records import read_record
+
+
+def curve_point(env, space, params, step: int, diagnostics: dict, key, num_train: int, num_test: int) -> dict:
+    """One point of the curve: ``update``, ``codes`` (distinct single-observation codes), ``heldout`` (pair accuracy
+    per kind and overall) and ``auc`` (mean reward-encoding AUC per reward category)."""
+    method = RewardEncodingConfig(method="join") if space.exact_join else None
+    table = reward_encoding(env, {space.kind: (space, params, method)}, key, num_train, num_test)
+    return {"update": step, "codes": diagnostics["distinct_single_codes"],
+            "observations": diagnostics["distinct_observations"], "heldout": diagnostics["heldout_pairs"],
+            "auc": {cat: means[space.kind] for cat, means in category_means(table, [space.kind]).items()}}
+
+
+def plot_curve(curve: list[dict], path: Path, title: str, warmup_updates: int | None) -> None:
+    """Distinct codes, held-out accuracy and reward AUC per category against updates."""
+    steps = [p["update"] for p in curve]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    axes[0].plot(steps, [p["codes"] for p in curve], marker="o")
+    axes[0].set_title(f"distinct codes (of {curve[-1]['observations']} observations)")
+    accuracy = curve[0]["heldout"] or {}
+    for kind in accuracy:
+        axes[1].plot(steps, [(p["heldout"] or {}).get(kind) for p in curve], marker=".", label=kind)
+    axes[1].set_title("held-out pair accuracy")
+    axes[1].legend(fontsize=7)
+    for cat in curve[0]["auc"]:
+        axes[2].plot(steps, [p["auc"][cat] for p in curve], marker="o", label=cat)
+    axes[2].axhline(0.5, color="grey", lw=0.8, ls=":")
+    axes[2].set_title("reward-encoding AUC (category means)")
+    axes[2].legend(fontsize=7)
+    for ax in axes:
+        ax.set_xlabel("updates")
+        if warmup_updates:
+            ax.axvline(warmup_updates, color="red", lw=0.8, ls="--")
+    fig.suptitle(title + ("; red: end of the warm-up" if warmup_updates else ""))
+    save(fig, path)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m eval.goal_curve", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--goal-space", default="paper", choices=("lattice", "paper", "paper_usage"))
+    parser.add_argument("--updates", type=int, default=6250)
+    parser.add_argument("--every", type=int, default=500, help="updates between curve points (and checkpoints)")
+    parser.add_argument("--labels", default="content", choices=LABELS)
+    parser.add_argument("--reward-train", type=int, default=20000)
+    parser.add_argument("--reward-test", type=int, default=10000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("runs/goal_curve/gridworld_paper"))
+    parser.add_argument("--resume", action="store_true", help="continue a killed run in --out")
+    args = parser.parse_args(argv)
+
+    def work():
+        if args.every <= 0 or args.updates <= 0 or args.updates % args.every:
+            raise ValueError(f"--updates ({args.updates}) must be a positive multiple of --every ({args.every})")
+        check_writable(args.out)
+        env_config = envs.make_config("gridworld", max_range=20.0)
+        config = TrainConfig(env=env_config, goal_space=make_goal_config(args.goal_space), labels=args.labels,
+                             updates=args.updates, chunk=min(100, args.every), eval_every=args.every,
+                             ckpt_every=args.every, seed=args.seed, out=args.out / "goal_model")  # fmt: skip
+        env = envs.make(env_config)
+        path = args.out / "curve.json"
+        points = {p["update"]: p for p in read_record(path)["points"]} if args.resume and path.exists() else {}
+        warmup = getattr(config.goal_space, "warmup_env_steps", 0)
+        warmup_updates = warmup // config.goal_space.env_steps_per_update if warmup else None
+        title = f"GridWorld, {args.goal_space} goal space ({args.labels} labels, seed {args.seed})"
+
+        def on_diagnostics(step, space, params, diagnostics):
+            key = jax.random.fold_in(jax.random.key(args.seed + 1), step)
+            points[step] = curve_point(env, space, params, step, diagnostics, key, args.reward_train,
+                                       args.reward_test)  # fmt: skip
+            curve = [points[s] for s in sorted(points)]
+            write_json(path, {"config": {**vars(args), "out": str(args.out)}, "points": curve})
+            plot_curve(curve, args.out / "curve.png", title, warmup_updates)
+            print(f"update {step}: codes {points[step]['codes']}, AUC {points[step]['auc']}", flush=True)
+
+        train(config, resume=args.resume, on_diagnostics=on_diagnostics)
+
+    run_cli(work)
+
+
+if __name__ == "__main__":
+    main()
