@@ -1,12 +1,13 @@
 """One goal space's learning curve, with reward encoding at every point: ``python -m eval.goal_curve
-[--goal-space paper] [--updates 6250] [--every 500] [--out runs/goal_curve/gridworld_paper] [--resume]``.
+[--goal-space paper] [--updates 6400] [--every 800] [--out runs/goal_curve/gridworld_paper] [--resume]``.
 
 Trains the space on GridWorld's diverse data (``learn.goals.train``: content labels, the long-range LiDAR) and at
 every ``--every`` updates records its diagnostics (distinct codes, held-out pair accuracy per pair kind) and its
 reward-encoding AUC (every reward encoded from diverse states by the paper's generator, or by the lattice's exact
 join, scored on held-out states; category means) in ``curve.json``, drawn in ``curve.png``. The defaults take
-the paper's space through its whole warm-up (50,000 env steps at 16 per update: 3,125 updates) and as long
-again. The run checkpoints as it goes: ``--resume`` continues a killed one (the curve keeps its points).
+the paper's space through its whole warm-up (50,000 env steps at 16 per update: 3,125 updates) and more than as
+long again (6,400 updates, a point every 800). The run checkpoints as it goes: ``--resume`` continues a killed
+one (the curve keeps its points).
 """
 
 from __future__ import annotations
@@ -63,8 +64,8 @@ def plot_curve(curve: list[dict], path: Path, title: str, warmup_updates: int | 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m eval.goal_curve", description=__doc__.split("\n\n")[0])
     parser.add_argument("--goal-space", default="paper", choices=("lattice", "paper", "paper_usage"))
-    parser.add_argument("--updates", type=int, default=6250)
-    parser.add_argument("--every", type=int, default=500, help="updates between curve points (and checkpoints)")
+    parser.add_argument("--updates", type=int, default=6400)
+    parser.add_argument("--every", type=int, default=800, help="updates between curve points (and checkpoints)")
     parser.add_argument("--labels", default="content", choices=LABELS)
     parser.add_argument("--reward-train", type=int, default=20000)
     parser.add_argument("--reward-test", type=int, default=10000)
