@@ -219,9 +219,11 @@ def test_train_cli_and_zero_shot_table_at_toy_size(tmp_path, monkeypatch):
 
     monkeypatch.setenv("C2A_TRACEBACK", "1")  # refusals raise here instead of exiting the test process
     run = tmp_path / "abs"
+    # --max-wall-s 0: the tiny preset's 60 s once cut this run to one point on a loaded machine
     args = parse(["--env", "gridworld", "--preset", "tiny", "--goals", "latent_abstract", "--out", str(run),
                   "--updates-per-chunk", "5", "--eval-every", "1", "--ckpt-every", "2", "--eval-episodes", "16",
-                  "--max-seq-len", "4", "--total-env-steps", str(2 * 5 * TINY.env_steps_per_update)])  # fmt: skip
+                  "--max-seq-len", "4", "--total-env-steps", str(2 * 5 * TINY.env_steps_per_update),
+                  "--max-wall-s", "0"])  # fmt: skip
     space, params = make_goal_space_for(args)
     train(args, space, verbose=False, goal_params=params)
     saved = json.loads((run / "pretrain.json").read_text())

@@ -302,7 +302,8 @@ def test_cli_writes_curve_and_resumes(tmp_path):
     from learn.crl.run import parse, train
 
     flags = ["--env", "gridworld", "--preset", "tiny", "--out", str(tmp_path), "--updates-per-chunk", "5",
-             "--eval-every", "1", "--ckpt-every", "1", "--eval-episodes", "16"]
+             "--eval-every", "1", "--ckpt-every", "1", "--eval-episodes", "16",
+             "--max-wall-s", "0"]  # the tiny preset's 60 s would cut the run short on a loaded machine
     args = parse(flags + ["--total-env-steps", str(2 * 5 * TINY.env_steps_per_update)])
     assert args.crl.updates_per_chunk == 5 and args.crl.env.layout == "one_room"
     curve, _ = train(args, verbose=False)
