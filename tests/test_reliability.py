@@ -91,6 +91,9 @@ def test_killed_goal_model_run_resumes_to_the_uninterrupted_result(goal_model, t
     with pytest.raises(ValueError, match="no goal-model run to resume"):
         train(dataclasses.replace(config, out=tmp_path / "empty"), log=lambda _: None, resume=True)
     assert not (tmp_path / "empty").exists()
+    (tmp_path / "early" / "ckpt").mkdir(parents=True)  # killed before its first checkpoint: a new run may start
+    _, params, _ = train(dataclasses.replace(config, out=tmp_path / "early"), log=lambda _: None)
+    assert all(jax.tree.leaves(jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), params, ref_params)))
 
 
 def test_diagnostics_are_strict_json(goal_model):

@@ -201,7 +201,8 @@ def train(config: TrainConfig, log=print, resume: bool = False, on_diagnostics=N
             raise ValueError(f"--resume: {out} holds no goal-model run to resume (no checkpoint in "
                              f"{out / RUN_STATE}); drop --resume to start one there")  # fmt: skip
     else:
-        refuse_existing(out, OUTPUTS + (RUN_STATE,), resume_hint="pass --resume to continue an unfinished run, or ")
+        unfinished = (RUN_STATE,) if has_checkpoint(out / RUN_STATE) else ()  # killed before a checkpoint: no run
+        refuse_existing(out, OUTPUTS + unfinished, resume_hint="pass --resume to continue an unfinished run, or ")
     check_writable(out)
     env = make_env(config)
     space = make_goal_space(config.goal_space, env.spec.obs_shape)
