@@ -178,6 +178,11 @@ def make_update(space, config: TrainConfig):
     return tx, update
 
 
+def reaches_multiple(step: int, chunk: int, every: int) -> bool:
+    """Whether the chunk of ``chunk`` updates that ended at ``step`` reached a multiple of ``every``."""
+    return step // every > (step - chunk) // every
+
+
 def resume_record(config: TrainConfig) -> dict:
     """The part of ``config``'s record a resumed run must match: everything but where it writes, how often it
     checkpoints and whether it shows a progress bar."""
@@ -250,7 +255,7 @@ def train(config: TrainConfig, log=print, resume: bool = False, on_diagnostics=N
                 writer.add_scalar(f"train/{k}", v, step)
             row = {"update": step, "wall_s": time.perf_counter() - start, "updates_per_s": config.chunk / train_s[-1],
                    **metrics}  # fmt: skip
-            if step // config.eval_every > (step - config.chunk) // config.eval_every or step == config.updates:
+            if reaches_multiple(step, config.chunk, config.eval_every) or step == config.updates:
                 diag = run_diagnostics(space, params, world, held_obs, held_ids, held_state,
                                        jax.random.fold_in(k_diag, step))  # fmt: skip
                 row["diagnostics"] = diag
@@ -261,7 +266,7 @@ def train(config: TrainConfig, log=print, resume: bool = False, on_diagnostics=N
                     on_diagnostics(step, space, params, diag)
             history.append(row)
             progress.update(step, metrics)
-            if step // config.ckpt_every > (step - config.chunk) // config.ckpt_every and step < config.updates:
+            if reaches_multiple(step, config.chunk, config.ckpt_every) and step < config.updates:
                 save_checkpoint(manager, step, (params, opt_state), record, row["wall_s"], history)
     finally:
         manager.close()
