@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import envs
+from envs import diverse
 from envs.diverse import collect
 from envs.maze_raster import MazeConfig
 from learn.goals import LatticeConfig, PairConfig
@@ -71,6 +72,16 @@ def test_collect_trajectories_never_cross_an_episode_end():
     assert len(np.unique(ids)) > 40, "random starts: the trajectories cover many ids"
     same = np.flatnonzero(np.diff(ids, axis=1).reshape(-1) == 0)  # no-op steps and small moves
     assert len(same) > 0
+    # Equal arguments (another env object of the same config) get the kept collection; another key new data,
+    # equal to a fresh collection's.
+    again = collect(envs.make("maze", num_envs=3, image_size=40, episode_length=5), jax.random.key(0), num=10,
+                    length=16, max_envs=4)  # fmt: skip
+    assert again[0] is obs
+    other = collect(env, jax.random.key(1), num=10, length=16, max_envs=4)
+    assert bool((other[0] != obs).any())
+    diverse.forget()
+    fresh = collect(env, jax.random.key(0), num=10, length=16, max_envs=4)
+    assert fresh[0] is not obs and bool((fresh[0] == obs).all()) and bool((fresh[1] == ids).all())
 
 
 # -------------------------------------------------------------------------------------------------- config
