@@ -5,8 +5,10 @@ that a program compiled once (an env step inside an agent's update, say) is not 
 seed or the next test, and the groups of ``make test``'s two pytest-xdist workers (``--dist loadgroup``): a
 module's tests run in one worker, sharing its module fixtures and compiled functions, and each end-to-end
 pipeline of ``test_paper.py`` runs first in its env's group. Most of the suite's time is XLA
-compilation, which runs on one core: two workers keep both cores busy, and LLVM's optimisation passes are off
-(:data:`FAST_COMPILE`)."""
+compilation, which runs on one core: two workers keep both cores busy. (Turning LLVM's optimisation passes
+off, ``--xla_backend_optimization_level=0``, compiles faster but runs slower: the whole suite from a cold
+cache took 1,596 s with it on a quiet machine on 2026-12-17, against 804 s without it from a warm cache that
+morning and 591 s from a cold one at an earlier commit.)"""
 
 from __future__ import annotations
 
@@ -15,16 +17,6 @@ import tempfile
 
 import jax
 import pytest
-
-FAST_COMPILE = "--xla_backend_optimization_level=0"
-"""LLVM without its optimisation passes for every program the tests compile (XLA's own HLO passes still run, and
-matmuls and convolutions call the same libraries): most of the suite's time is compiling programs that then run
-for milliseconds at toy sizes; measured on test_crl's image agents, 177 s -> 124 s from a cold cache. Set in
-``XLA_FLAGS`` before any backend starts, so that the test processes and their children (which extend
-``XLA_FLAGS``) compile alike and the tests that compare a child's result with this process's compare equals."""
-
-if FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
 
 CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "c2a-test-xla-cache"))
 jax.config.update("jax_compilation_cache_dir", CACHE)
