@@ -5,10 +5,10 @@ that a program compiled once (an env step inside an agent's update, say) is not 
 seed or the next test, and the groups of ``make test``'s two pytest-xdist workers (``--dist loadgroup``): a
 module's tests run in one worker, sharing its module fixtures and compiled functions, and each end-to-end
 pipeline of ``test_paper.py`` runs first in its env's group. Most of the suite's time is XLA
-compilation, which runs on one core: two workers keep both cores busy. (Turning LLVM's optimisation passes
-off, ``--xla_backend_optimization_level=0``, compiles faster but runs slower: the whole suite from a cold
-cache took 1,596 s with it on a quiet machine on 2026-12-17, against 804 s without it from a warm cache that
-morning and 591 s from a cold one at an earlier commit.)"""
+compilation, which runs on one core: two workers keep both cores busy. (LLVM's optimisation passes off,
+``--xla_backend_optimization_level=0``, was measured once, on 2026-12-17, from a cold cache on a quiet machine:
+the suite took 1,596 s with it and 2,160 s without; from a warm cache, without it, 804 s. With it and a warm
+cache is not measured (unoptimised code runs slower), so it is not on.)"""
 
 from __future__ import annotations
 
