@@ -268,10 +268,10 @@ def train(config: TrainConfig, log=print, resume: bool = False, on_diagnostics=N
             progress.update(step, metrics)
             if reaches_multiple(step, config.chunk, config.ckpt_every) and step < config.updates:
                 save_checkpoint(manager, step, (params, opt_state), record, row["wall_s"], history)
-    finally:
+    finally:  # also when an update or a diagnostics callback raises
         manager.close()
-    progress.close()
-    writer.close()
+        progress.close()
+        writer.close()
     steady = train_s[1:] or train_s  # the first chunk (of this process) includes compilation
     summary = {"env": env.name, "goal_space": space.kind, "labels": config.labels, "updates": step,
                "data_s": data_s, "data_mib": data_bytes / 2**20, "first_chunk_s": train_s[0],
