@@ -104,6 +104,10 @@ def test_goal_config_records_round_trip(config):
     assert record["kind"] == type(config).kind
     assert goal_config_from_record(record) == config
     assert type(make_goal_space(config, (8,))).kind in ("lattice", "paper", "observational")
+    # Spaces of one config and shape are one space (share compiled functions); another config or shape is not.
+    space = make_goal_space(config, (8,))
+    assert space == make_goal_space(config, (8,)) and hash(space) == hash(make_goal_space(config, (8,)))
+    assert space != make_goal_space(config, (9,)) and space != make_goal_space(LatticeConfig(lattice_dim=5), (8,))
 
 
 # ------------------------------------------------------------------------------------- a synthetic world

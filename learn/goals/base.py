@@ -56,6 +56,14 @@ class GoalSpace:
         self.sampler = PairSampler(PairConfig())
         """Draws training (and held-out) pairs; learned spaces use their config's ``pairs``."""
 
+    def __eq__(self, other) -> bool:
+        """Spaces of one kind, config and observation shape are one space (every method is a function of the
+        parameters passed in), so that functions compiled for one (cached on the space) serve the other."""
+        return type(other) is type(self) and (other.config, other.obs_shape) == (self.config, self.obs_shape)
+
+    def __hash__(self) -> int:
+        return hash((type(self), self.config, self.obs_shape))
+
     goal_dim: int
     """Length of a goal vector ``g``."""
 
