@@ -36,7 +36,7 @@ def total(chunks: int) -> list[str]:
 
 
 def without_device_count(flags: str) -> str:
-    """``XLA_FLAGS`` without a forced host device count (the other flags, e.g. the suite's compile flags, stay)."""
+    """``XLA_FLAGS`` without a forced host device count (flags a user set for the suite stay)."""
     return " ".join(f for f in flags.split() if "xla_force_host_platform_device_count" not in f)
 
 
