@@ -130,11 +130,12 @@ def has_checkpoint(folder: Path) -> bool:
 
 
 def open_manager(folder: Path, read_only: bool = False, max_to_keep: int = 2):
-    """An orbax ``CheckpointManager`` over ``folder`` (synchronous saves)."""
+    """An orbax ``CheckpointManager`` over ``folder`` (synchronous saves). A relative ``folder`` is taken from the
+    working directory (orbax's array writer refuses relative paths, and failed at the first save)."""
     ocp = _ocp()
     options = ocp.CheckpointManagerOptions(read_only=True) if read_only else ocp.CheckpointManagerOptions(
         max_to_keep=max_to_keep, enable_async_checkpointing=False)
-    return ocp.CheckpointManager(Path(folder), options=options)
+    return ocp.CheckpointManager(Path(folder).absolute(), options=options)
 
 
 def save_checkpoint(manager, step: int, state, record: dict, wall_s: float, curve: list[dict]) -> None:

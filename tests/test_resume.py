@@ -139,13 +139,17 @@ def test_killed_runs_resume_to_bit_identical_parameters(reference, child_env, tm
     assert steps(out) == steps(ref_out) == [(CHUNKS - 1) * U, CHUNKS * U]
 
 
-def test_checkpoint_round_trips_the_whole_state(tmp_path):
+def test_checkpoint_round_trips_the_whole_state(tmp_path, monkeypatch):
+    """A save and restore give back every leaf, from a folder named relative to the working directory (as a CLI's
+    ``--out runs/...`` names it; orbax's writer refused relative paths at the first save)."""
     init, _ = make_train(CFG)
     state = init(jax.random.key(CFG.seed))
-    manager = open_manager(tmp_path / "ckpt")
+    monkeypatch.chdir(tmp_path)
+    manager = open_manager(Path("ckpt"))
     save_checkpoint(manager, 0, state, RECORD, 1.5, [{"env_steps": 0, "wall_s": 0.0, "success": 0.25}])
     restored, meta = restore_checkpoint(manager, 0, jax.eval_shape(lambda: state), RECORD)
     manager.close()
+    assert (tmp_path / "ckpt" / "0").is_dir()
     assert_same_state(state_to_tree(restored), state_to_tree(state))
     assert jax.tree.structure(restored) == jax.tree.structure(state)
     for a, b in zip(jax.tree.leaves(restored), jax.tree.leaves(state)):
