@@ -34,7 +34,7 @@ import envs
 from learn.cli import check_writable_file
 from learn.crl import make_train, preset
 from learn.crl.config import GOAL_MODES
-from learn.crl.sharding import make_mesh
+from learn.crl.sharding import host_device_flags, make_mesh
 from learn.goals import make_goal_config, make_goal_space
 
 
@@ -122,15 +122,15 @@ def compare_devices(args) -> dict:
     passed = ["--env", args.env, "--preset", args.preset, "--updates-per-chunk", str(args.updates_per_chunk),
               "--repeats", str(args.repeats), "--batch-sizes", *map(str, args.batch_sizes or [])]
     cpu = jax.default_backend() == "cpu"
-    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "force_host_platform_device_count" not in f)
+    flags = os.environ.get("XLA_FLAGS", "")
     load = os.getloadavg()[0]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in counts:
             out = Path(tmp) / f"devices_{n}.json"
-            forced = f"{flags} --xla_force_host_platform_device_count={n}" if cpu else flags
+            forced = host_device_flags(n if cpu else None, flags)
             cmd = [sys.executable, "-m", "bench.crl", *passed, "--child-devices", str(n), "--out", str(out)]
-            subprocess.run(cmd, check=True, env={**os.environ, "XLA_FLAGS": forced.strip()})
+            subprocess.run(cmd, check=True, env={**os.environ, "XLA_FLAGS": forced})
             rows += json.loads(out.read_text())["rows"]
     ref = {r["batch_size"]: r["updates_per_s"] for r in rows if r["devices"] == 1}
     for r in rows:

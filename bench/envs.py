@@ -37,6 +37,7 @@ import jax
 
 from envs.rollout import random_policy, rollout
 from learn.cli import check_writable_file
+from learn.crl.sharding import host_device_flags
 
 
 def steps_per_second(env, num_steps: int, repeats: int = 3, cpu: bool = False):
@@ -160,7 +161,6 @@ def compare_devices(name: str, counts: list[int], rounds: int, anchor: bool = Tr
     """The bench ``name`` at each device count, each in a subprocess, ``rounds`` times in turn; rows merged
     (each ``(impl, B, devices)`` keeps its best round) and ratios computed here; ``anchor``: run the module's
     ``finish``; ``batches``: instead of the bench's own."""
-    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "force_host_platform_device_count" not in f)
     load_start = os.getloadavg()[0]
     merged: dict[tuple, dict] = {}
     result: dict = {}
@@ -168,7 +168,7 @@ def compare_devices(name: str, counts: list[int], rounds: int, anchor: bool = Tr
         for r in range(rounds):
             for n in counts:
                 out = Path(tmp) / f"devices_{n}_round_{r}.json"
-                env = {**os.environ, "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={n}".strip()}
+                env = {**os.environ, "XLA_FLAGS": host_device_flags(n, os.environ.get("XLA_FLAGS", ""))}
                 cmd = [sys.executable, "-m", "bench.envs", name, "--child-devices", str(n), "--out", str(out)]
                 cmd += ["--batches", *map(str, batches)] if batches else []
                 subprocess.run(cmd, check=True, env=env)

@@ -31,6 +31,7 @@ from envs.maze_raster import render as warp_render
 from envs.maze_raster.env import angle_diff
 from envs.maze_raster.rewards import centre_columns
 from envs.maze_raster.scene import MARKER_RGB, RED, Camera, build_scene
+from learn.crl.sharding import host_device_flags
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -538,7 +539,7 @@ SHARDED_CHILD = textwrap.dedent("""
 def test_sharded_step_equals_one_device():
     """On 2 host devices (a subprocess), the step under ``shard_map`` (each device's Warp launch over its 4
     envs, the launches concurrent) gives what one device gives, bit for bit, over 40 steps with resets."""
-    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    flags = host_device_flags(2, os.environ.get("XLA_FLAGS", ""))
     proc = subprocess.run([sys.executable, "-c", SHARDED_CHILD], cwd=REPO, env={**os.environ, "XLA_FLAGS": flags},
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]

@@ -16,6 +16,7 @@ import pytest
 
 from learn.checkpoint import open_manager, restore_checkpoint, state_to_tree
 from learn.crl.run import read_run_config
+from learn.crl.sharding import host_device_flags
 from learn.crl.train import Trainer
 from learn.records import config_record
 
@@ -35,15 +36,10 @@ def total(chunks: int) -> list[str]:
     return ["--total-env-steps", str(chunks * U * 16 * 16)]  # tiny: 16 envs x 16 steps per update
 
 
-def without_device_count(flags: str) -> str:
-    """``XLA_FLAGS`` without a forced host device count (flags a user set for the suite stay)."""
-    return " ".join(f for f in flags.split() if "xla_force_host_platform_device_count" not in f)
-
-
 def run_two_processes(out: Path, *extra: str) -> list[str]:
     """The CLI in two processes of one CPU device each, joined through a localhost coordinator."""
     port = free_port()
-    env = {**os.environ, "XLA_FLAGS": without_device_count(os.environ.get("XLA_FLAGS", ""))}  # one device each
+    env = {**os.environ, "XLA_FLAGS": host_device_flags(None, os.environ.get("XLA_FLAGS", ""))}  # one device each
     procs = [subprocess.Popen([sys.executable, "-m", *FLAGS, "--out", str(out), *extra, "--coordinator",
                                f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)], cwd=REPO,
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -56,8 +52,7 @@ def run_two_processes(out: Path, *extra: str) -> list[str]:
 
 
 def run_one_process_two_devices(out: Path, *extra: str) -> None:
-    flags = without_device_count(os.environ.get("XLA_FLAGS", ""))
-    env = {**os.environ, "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count=2"}
+    env = {**os.environ, "XLA_FLAGS": host_device_flags(2, os.environ.get("XLA_FLAGS", ""))}
     proc = subprocess.run([sys.executable, "-m", *FLAGS, "--out", str(out), *extra, "--devices", "2"], cwd=REPO,
                           env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]

@@ -12,17 +12,30 @@ from pathlib import Path
 
 import pytest
 
+from learn.crl.sharding import host_device_flags
+
 REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def child() -> dict:
     """What the 2-device child measured."""
-    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    flags = host_device_flags(2, os.environ.get("XLA_FLAGS", ""))
     proc = subprocess.run([sys.executable, "-m", "tests.children.sharding_child"], cwd=REPO,
                           env={**os.environ, "XLA_FLAGS": flags}, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     return json.loads(line[len("RESULT "):])
+
+
+def test_host_device_flags_replace_the_count_and_keep_a_users_flags():
+    """A child's ``XLA_FLAGS``: a forced device count already there is replaced (never doubled), other flags stay,
+    ``None`` removes the count, and a count below one is refused."""
+    user = "--xla_cpu_enable_fast_math=false --xla_force_host_platform_device_count=4"
+    assert host_device_flags(2, user) == "--xla_cpu_enable_fast_math=false --xla_force_host_platform_device_count=2"
+    assert host_device_flags(None, user) == "--xla_cpu_enable_fast_math=false"
+    assert host_device_flags(3) == "--xla_force_host_platform_device_count=3"
+    with pytest.raises(ValueError, match="positive"):
+        host_device_flags(0, user)
 
 
 def test_sharded_run_equals_single_device_run(child):

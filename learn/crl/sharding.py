@@ -42,6 +42,19 @@ DATA = "data"
 """Name of the mesh axis the env batch, the buffer's env axis and the SGD batch are split along."""
 
 
+def host_device_flags(devices: int | None, flags: str = "") -> str:
+    """``XLA_FLAGS`` for a child process on ``devices`` forced host (CPU) devices: ``flags`` (a user's own, e.g.
+    ``os.environ.get("XLA_FLAGS", "")``) with any forced device count replaced; ``None``: the count removed (one
+    device). XLA reads the flag when the backend starts, so it only takes effect in a process that has not yet
+    used jax."""
+    kept = " ".join(f for f in flags.split() if "xla_force_host_platform_device_count" not in f)
+    if devices is None:
+        return kept
+    if not isinstance(devices, int) or devices < 1:
+        raise ValueError(f"devices must be a positive int or None, got {devices!r}")
+    return f"{kept} --xla_force_host_platform_device_count={devices}".strip()
+
+
 def make_mesh(devices: int = 0) -> Mesh:
     """A 1-D mesh with axis ``"data"`` over the first ``devices`` of ``jax.devices()`` (0: all of them, i.e. the
     local devices, or every host's after ``jax.distributed.initialize``).
