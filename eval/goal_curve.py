@@ -44,13 +44,14 @@ def plot_curve(curve: list[dict], path: Path, title: str, warmup_updates: int | 
     axes[0].plot(steps, [p["codes"] for p in curve], marker="o")
     axes[0].set_title(f"distinct codes (of {curve[-1]['observations']} observations)")
     accuracy = curve[0]["heldout"] or {}
-    for kind in accuracy:
+    for kind in (k for k in accuracy if k.startswith("acc")):  # pos_fraction is the pairs' balance, not a score
         axes[1].plot(steps, [(p["heldout"] or {}).get(kind) for p in curve], marker=".", label=kind)
     axes[1].set_title("held-out pair accuracy")
     axes[1].legend(fontsize=7)
     for cat in curve[0]["auc"]:
         axes[2].plot(steps, [p["auc"][cat] for p in curve], marker="o", label=cat)
     axes[2].axhline(0.5, color="grey", lw=0.8, ls=":")
+    axes[2].set_ylim(0.4, 1.0)  # chance to perfect, so a small wiggle does not fill the panel
     axes[2].set_title("reward-encoding AUC (category means)")
     axes[2].legend(fontsize=7)
     for ax in axes:
