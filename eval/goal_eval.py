@@ -4,7 +4,8 @@ Paper section 2 ("Goal Visualization"), 3.2 ("Encoding reward functions", Figure
 observations (independent of any policy) are encoded as single-observation goals; a target goal is shown by the
 space's ``score`` of each observation's goal (``E(g_obs, g_target)``; cosine similarity for observational goals)
 over the env's top-down grid (``Env.top_down``), each bin the mean over the states that fall in it (for the maze:
-over headings; for FetchPush: the block's position for object rewards, the gripper's for the others).
+over headings; for FetchPush: the block's position for object rewards, the gripper's for the others). AUCs rank
+the held-out states by the space's ``rank_score`` (``log E``), which float32 does not round to ties.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 
 from eval.plots import draw_top_down, plt, save
 from learn.goals import RewardEncodingConfig, encode_reward
-from learn.goals.diagnostics import single_goals
+from learn.goals.diagnostics import jitted_method, single_goals
 from learn.metrics import roc_auc
 
 
@@ -53,11 +54,11 @@ def reward_encoding(env, spaces: dict, key, num_train: int = 20000, num_test: in
         for name, (space, params, cfg) in spaces.items():
             g_train, g_test = goals[name]
             target = jitted_encoder(space, cfg or config)(params, g_train, r_train, jax.random.fold_in(k_enc, 0))
-            s = np.asarray(_jitted_score(space)(params, g_test, target))
+            rank = np.asarray(jitted_method(space, "rank_score")(params, g_test, target))  # f32[num_test]
             # A reward constant over the held-out states (e.g. the only room of a one-room map) has no AUC.
-            row[name] = roc_auc(s, r_test) if 0 < r_test.sum() < len(r_test) else None
+            row[name] = roc_auc(rank, r_test) if 0 < r_test.sum() < len(r_test) else None
             if top is not None:
-                heat[name] = top.mean(xy, s)
+                heat[name] = top.mean(xy, np.asarray(jitted_method(space, "score")(params, g_test, target)))
         table[r_name] = row
         if out is not None and top is not None:
             panels = [("ground truth", top.mean(xy, r_test))]
@@ -69,11 +70,6 @@ def reward_encoding(env, spaces: dict, key, num_train: int = 20000, num_test: in
             fig.suptitle(f"{r_name} ({reward.category})")
             save(fig, out / f"reward_{r_name}.png")
     return table
-
-
-@functools.cache
-def _jitted_score(space):
-    return jax.jit(space.score)
 
 
 def _fmt(value, digits: int = 3) -> str:

@@ -331,6 +331,24 @@ def test_reward_encoding_separates_a_region(lattice):
     assert np.isfinite(np.asarray(target)).all() and np.isfinite(float(info["loss"]))
 
 
+def test_rank_score_ranks_goals_whose_energy_underflows(lattice):
+    """AUCs rank by ``rank_score`` (log E): for a target far above every goal, the lattice's ``exp(-v)`` is 0 in
+    float32 for all of them (v above about 104), yet the log energies stay apart; near the target they are the
+    log of the energies."""
+    space, params, cell_obs = lattice
+    goals = single_goals(space, params, cell_obs)  # f32[C, G]
+    near = goals[0]
+    rank_near = np.asarray(space.rank_score(params, goals, near))  # f32[C]
+    np.testing.assert_allclose(np.exp(rank_near), np.asarray(space.score(params, goals, near)), rtol=1e-5, atol=1e-7)
+    far = near + 200.0
+    rank_far = np.asarray(space.rank_score(params, goals, far))
+    assert np.all(np.asarray(space.score(params, goals, far)) == 0.0)  # every energy underflows
+    closest = rank_far >= np.median(rank_far)
+    assert np.isfinite(rank_far).all() and 0 < closest.sum() < len(closest)
+    assert roc_auc(rank_far, closest) == 1.0
+    assert roc_auc(np.asarray(space.score(params, goals, far)), closest) == 0.5  # what ranking by E gave
+
+
 def test_generator_warm_start_continues(lattice):
     """A generator started from the previous one's parameters continues from there (equal budgets per round)."""
     space, params, cell_obs = lattice

@@ -11,7 +11,9 @@ diagnostics and the figures use any of them without asking which it is:
 ``pool``               the goal ``f32[N, G]`` of padded sequences of features ``f32[N, T, F]``
 ``encode``             ``pool(features(obs))``; ``encode_single`` for single observations
 ``log_energy``         ``(log E(x, y), log (1 - E(x, y)))``, computed stably; ``energy`` is its exponential
-``score``              how strongly goals fall under a target goal (heatmaps, AUCs): ``E(g, target)`` by default
+``score``              how strongly goals fall under a target goal (heatmaps): ``E(g, target)`` by default
+``rank_score``         what AUCs rank by: ordered as ``score`` but in log space (``log E``), so that goals far
+                       from the target do not all round to the same float32 ``E``
 ``loss``               the training loss on trajectories with exact subset labels from their ids
 ``join`` / ``meet``    the least abstract goal above / most abstract goal below a set (exact where
                        ``exact_join``, else by optimisation)
@@ -101,6 +103,13 @@ class GoalSpace:
         """``f32[N]``: how strongly each goal ``f32[N, G]`` falls under ``target: f32[G]`` (paper section 2, "Goal
         Visualization"): the energy ``E(g, target)``."""
         return self.energy(params, goals, target[None])
+
+    def rank_score(self, params: Params, goals: jax.Array, target: jax.Array) -> jax.Array:
+        """``f32[N]``: a value that orders goals ``f32[N, G]`` under ``target: f32[G]`` as :meth:`score` does, for
+        ranking (ROC-AUC): ``log E(g, target)``. ``E`` itself rounds apart goals the space tells apart: the
+        lattice's ``exp(-v)`` is 0 in float32 for every violation ``v`` above about 104, and a sigmoid is 1 for
+        every logit above about 17, so an AUC of ``E`` counts such goals as ties."""
+        return self.log_energy(params, goals, target[None])[0]
 
     # ---------------------------------------------------------------------------------------------- training
     def loss(self, params: Params, traj_obs: jax.Array, traj_ids: jax.Array, key: jax.Array,

@@ -31,7 +31,7 @@ POOL_FLOATS = 2**25
 
 
 @functools.lru_cache(maxsize=64)
-def _jitted(space, method: str):
+def jitted_method(space, method: str):
     """``jax.jit`` of ``space.<method>`` (or of a pair sampler's call), compiled once per space and input shape
     (diagnostics call the same few functions many times: one pass over the test's tiny maze run took 47 s
     eagerly, 30 s jitted, 12 s of which compile the pair sampler, on the shared 2-core CPU)."""
@@ -55,12 +55,12 @@ def _chunked(fn, params, flat, chunk: int = EMBED_CHUNK) -> jax.Array:
 
 def single_goals(space, params, obs: jax.Array) -> jax.Array:
     """Goals ``f32[N, G]`` of single observations ``obs: [N, ...]``, in chunks."""
-    return _chunked(_jitted(space, "encode_single"), params, obs)
+    return _chunked(jitted_method(space, "encode_single"), params, obs)
 
 
 def features(space, params, obs: jax.Array) -> jax.Array:
     """Per-observation features ``f32[N, F]`` of ``obs: [N, ...]``, in chunks."""
-    return _chunked(_jitted(space, "features"), params, obs)
+    return _chunked(jitted_method(space, "features"), params, obs)
 
 
 def encode_pairs(space, params, traj_obs: jax.Array, pairs) -> tuple[jax.Array, jax.Array]:
@@ -69,7 +69,7 @@ def encode_pairs(space, params, traj_obs: jax.Array, pairs) -> tuple[jax.Array, 
     features of a chunk of pairs at a time."""
     flat = jnp.asarray(traj_obs).reshape((-1,) + traj_obs.shape[2:])  # [B*L, ...]
     feats = features(space, params, flat)  # f32[B*L, F]
-    pool = _jitted(space, "pool")
+    pool = jitted_method(space, "pool")
     n, width = pairs.label.shape[0], max(pairs.x_idx.shape[1], pairs.y_idx.shape[1])
     chunk = max(1, min(n, POOL_FLOATS // (width * feats.shape[-1])))
     gx, gy = [], []
@@ -83,9 +83,9 @@ def encode_pairs(space, params, traj_obs: jax.Array, pairs) -> tuple[jax.Array, 
 def heldout_pair_metrics(space, params, key, traj_obs, traj_ids, n: int = 2048) -> dict:
     """Accuracy per pair kind of the deterministic goals on pairs from ``traj_obs`` (not seen in training), drawn
     by the space's own sampler and labelled by ``traj_ids``."""
-    pairs = _jitted(space.sampler, "sampler")(key, jnp.asarray(traj_ids), n)
+    pairs = jitted_method(space.sampler, "sampler")(key, jnp.asarray(traj_ids), n)
     gx, gy = encode_pairs(space, params, traj_obs, pairs)
-    return {k: float(v) for k, v in pair_metrics(_jitted(space, "energy")(params, gx, gy), pairs).items()}
+    return {k: float(v) for k, v in pair_metrics(jitted_method(space, "energy")(params, gx, gy), pairs).items()}
 
 
 def distinct_codes(goals: np.ndarray, decimals: int = 3) -> int:
@@ -114,8 +114,8 @@ def bag_auc(space, params, world: ProbeWorld, key, bag_size: int = 32, goals=Non
             continue  # one room and no corridor: nothing to tell apart
         pick = rng.choice(inside, size=min(bag_size, len(inside)), replace=False)
         bag = jnp.asarray(world.obs[pick])[None]
-        g_bag = _jitted(space, "encode")(params, bag, jnp.ones((1, len(pick)), bool))
-        scores = np.asarray(_jitted(space, "energy")(params, goals, g_bag))
+        g_bag = jitted_method(space, "encode")(params, bag, jnp.ones((1, len(pick)), bool))
+        scores = np.asarray(jitted_method(space, "rank_score")(params, goals, g_bag[0]))  # f32[P]: orders as E
         result[f"room_{room}"] = roc_auc(scores, world.room == room)
     result["mean"] = float(np.mean(list(result.values()))) if result else None
     return result
@@ -132,15 +132,15 @@ def membership_auc(space, params, world: ProbeWorld, traj_obs, state_ids, key, n
     traj = np.asarray(jax.random.randint(k1, (num,), 0, traj_obs.shape[0]))
     start = np.asarray(jax.random.randint(k2, (num,), 0, traj_obs.shape[1] - length + 1))
     segs = np.stack([np.asarray(traj_obs[t, s : s + length]) for t, s in zip(traj, start)])
-    g_seg = _jitted(space, "encode")(params, jnp.asarray(segs), jnp.ones((num, length), bool))  # f32[num, G]
-    energy = _jitted(space, "energy")
+    g_seg = jitted_method(space, "encode")(params, jnp.asarray(segs), jnp.ones((num, length), bool))  # f32[num, G]
+    rank = jitted_method(space, "rank_score")  # orders as E without float32 ties
     aucs = []
     ids = np.asarray(state_ids)
     for i, (t, s) in enumerate(zip(traj, start)):
         visited = np.isin(world.state_id, ids[t, s : s + length])
         if visited.all() or not visited.any():
             continue
-        aucs.append(roc_auc(np.asarray(energy(params, goals, g_seg[i : i + 1])), visited))
+        aucs.append(roc_auc(np.asarray(rank(params, goals, g_seg[i])), visited))
     return float(np.mean(aucs)) if aucs else None
 
 

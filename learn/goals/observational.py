@@ -1,9 +1,9 @@
 """The observational-goal baseline: goals are observations, compared by cosine similarity.
 
 Nothing is learned for the goal space itself; a sequence's goal is its last valid observation (flattened).
-``energy`` maps cosine similarity to [0, 1] as ``(1 + cos) / 2`` so that it fits the protocol; ``score`` is the
-cosine itself (paper section 2, "Goal Visualization"), and the reward encoding trains its own calibration
-``sigmoid(a cos + b)`` on top of the cosine (paper: "observational goals use cosine similarity").
+``energy`` maps cosine similarity to [0, 1] as ``(1 + cos) / 2`` so that it fits the protocol; ``score`` and
+``rank_score`` are the cosine itself (paper section 2, "Goal Visualization"), and the reward encoding trains its
+own calibration ``sigmoid(a cos + b)`` on top of the cosine (paper: "observational goals use cosine similarity").
 """
 
 from __future__ import annotations
@@ -59,6 +59,9 @@ class ObservationalGoalSpace(GoalSpace):
 
     def score(self, params, goals, target):
         return cosine(goals, target[None])
+
+    def rank_score(self, params, goals, target):
+        return cosine(goals, target[None])  # already ranks without saturating
 
     def _centre(self, goals, mask):
         inside = masked_or_all(goals, mask)[:, None]
