@@ -324,7 +324,7 @@ def test_reward_encoding_separates_a_region(lattice):
     goals = single_goals(space, params, cell_obs)
     for cfg in (RewardEncodingConfig(method="join"), RewardEncodingConfig()):
         target, _ = encode_reward(space, params, goals, reward, jax.random.key(0), cfg)
-        auc = roc_auc(np.asarray(space.score(params, goals, target)), reward)
+        auc = roc_auc(np.asarray(space.rank_score(params, goals, target)), reward)
         assert auc >= 0.9, (cfg.method, auc)
     obs_space = make_goal_space(ObservationalConfig(), (OBS_DIM,))
     target, info = encode_reward(obs_space, {}, cell_obs, reward, jax.random.key(0), RewardEncodingConfig(steps=200))

@@ -60,8 +60,7 @@ class ObservationalGoalSpace(GoalSpace):
     def score(self, params, goals, target):
         return cosine(goals, target[None])
 
-    def rank_score(self, params, goals, target):
-        return cosine(goals, target[None])  # already ranks without saturating
+    rank_score = score  # the cosine already ranks without saturating
 
     def _centre(self, goals, mask):
         inside = masked_or_all(goals, mask)[:, None]
