@@ -100,12 +100,30 @@ def group_means(per_reward: dict[str, dict[str, dict[str, float]]], categories: 
     return groups
 
 
+def group_intervals(per_run: dict[str, list[dict[str, dict[str, np.ndarray]]]], categories: dict[str, str],
+                    level: float = 0.95) -> dict[str, dict[str, list[float]]]:
+    """Raw group means with their spread over runs: ``per_run[agent]`` holds one ``{reward: {criterion: f64[E]}}``
+    per run (pretraining seed); each run's group value is its mean over the group's rewards of the mean over
+    episodes, then ``[mean, low, high]`` (Student-t at ``level``) over runs. The means equal
+    ``group_means(..., normalised=False)`` of the per-reward means over runs. Returns ``{"<agent> / <group>":
+    {criterion: [mean, low, high]}}``."""
+    out = {}
+    for agent, runs in per_run.items():
+        rewards = list(runs[0])
+        for cat in dict.fromkeys(categories[r] for r in rewards):
+            names = [r for r in rewards if categories[r] == cat]
+            out[f"{agent} / {cat}"] = {c: mean_interval([np.mean([np.mean(run[r][c]) for r in names]) for run in runs],
+                                                        level) for c in CRITERIA}  # fmt: skip
+    return out
+
+
 def star_plot(groups: dict[str, dict[str, float]], path, title: str = "") -> None:
-    """A radar chart of normalised criteria, one polygon per group (e.g. ``ours / spatial``)."""
+    """A radar chart of normalised criteria, one polygon per group (e.g. ``lattice / spatial``), the legend beside
+    it (below, it hid the criteria's labels once there were eight groups)."""
     from eval.plots import plt, save
 
     angles = np.linspace(0, 2 * np.pi, len(CRITERIA), endpoint=False)
-    fig = plt.figure(figsize=(5.5, 5.5))
+    fig = plt.figure(figsize=(8.5, 5.5))
     ax = fig.add_subplot(111, projection="polar")
     for name, row in groups.items():
         values = np.array([row[c] for c in CRITERIA])
@@ -115,5 +133,5 @@ def star_plot(groups: dict[str, dict[str, float]], path, title: str = "") -> Non
     ax.set_xticklabels([c.replace("_", " ") for c in CRITERIA], fontsize=8)
     ax.set_ylim(0, 1)
     ax.set_title(title)
-    ax.legend(loc="lower left", bbox_to_anchor=(-0.1, -0.15), fontsize=8)
+    ax.legend(loc="center left", bbox_to_anchor=(1.12, 0.5), fontsize=8)
     save(fig, path)

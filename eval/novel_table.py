@@ -25,7 +25,7 @@ import jax
 import numpy as np
 
 import envs
-from eval.criteria import CRITERIA, group_means, star_plot, summarise
+from eval.criteria import CRITERIA, group_intervals, group_means, star_plot, summarise
 from eval.novel_rewards import NovelRewardConfig, adapt_each
 from learn.cli import check_writable, run_cli
 from learn.crl.train import Trainer
@@ -72,7 +72,8 @@ def novel_reward_table(agents: dict, out: Path, config: NovelRewardConfig = Nove
     else, or unreadable, is redone.
 
     Returns ``{"table": {reward: {"category", agent: {criterion: [mean, lo, hi]}}}, "groups": {"<agent> /
-    <group>": {criterion: normalised group mean}}, "raw_groups": (the same, not normalised)}``.
+    <group>": {criterion: normalised group mean}}, "raw_groups": (the same, not normalised), "raw_intervals":
+    {"<agent> / <group>": {criterion: [mean, lo, hi]}} (raw, 95% interval over the runs)}``.
     """
     if not agents or any(not runs for runs in agents.values()):
         raise ValueError("novel_reward_table needs at least one agent, each with at least one run")
@@ -86,7 +87,7 @@ def novel_reward_table(agents: dict, out: Path, config: NovelRewardConfig = Nove
     env = envs.make(first.env, num_envs=1)
     reward_names = list(env.rewards)
     categories = {r: env.rewards[r].category for r in reward_names}
-    per_agent = {}
+    per_agent, per_run = {}, {}
     for name, method, runs in table_agents(agents):
         log(f"novel rewards ({name}, {method}): {len(reward_names)} rewards x {len(runs)} runs x {adaptation_seeds} "
             f"seeds, {config.budget:,} env steps each")  # fmt: skip
@@ -113,19 +114,22 @@ def novel_reward_table(agents: dict, out: Path, config: NovelRewardConfig = Nove
                         write_record(path, {"made_by": made_by, "criteria": saved})
                 results.append(done)
         per_agent[name] = {r: summarise([res[r] for res in results]) for r in reward_names}
+        per_run[name] = results
     table = {r: {"category": categories[r], **{a: per_agent[a][r] for a in per_agent}} for r in reward_names}
     means = {a: {r: {c: v[0] for c, v in rows[r].items()} for r in rows} for a, rows in per_agent.items()}
     groups = group_means(means, categories)
     raw = group_means(means, categories, normalised=False)
+    intervals = group_intervals(per_run, categories)
     (out / "novel_rewards.json").write_text(json.dumps(table, indent=1))
     star_plot(groups, out / "novel_rewards_star.png", title or f"{first.env_name}: novel rewards")
-    (out / "novel_rewards.md").write_text(markdown(table, groups, raw, list(per_agent)))
-    return {"table": table, "groups": groups, "raw_groups": raw}
+    (out / "novel_rewards.md").write_text(markdown(table, groups, raw, list(per_agent), intervals))
+    return {"table": table, "groups": groups, "raw_groups": raw, "raw_intervals": intervals}
 
 
-def markdown(table: dict, groups: dict | None, raw: dict, agents: list[str]) -> str:
+def markdown(table: dict, groups: dict | None, raw: dict, agents: list[str], intervals: dict | None = None) -> str:
     """Per-group means (normalised as the paper's star plot, unless ``groups`` is ``None``, then raw), then every
-    reward's criteria as ``mean [lo, hi]`` per agent."""
+    reward's criteria as ``mean [lo, hi]`` per agent. ``intervals`` (:func:`eval.criteria.group_intervals`) adds
+    the raw group means' 95% intervals over runs."""
     head = ["| group | " + " | ".join(CRITERIA) + " |", "|---|" + "---|" * len(CRITERIA)]
     lines = []
     if groups is not None:
@@ -134,6 +138,10 @@ def markdown(table: dict, groups: dict | None, raw: dict, agents: list[str]) -> 
         lines += [""]
     lines += ["Group means of the raw criteria:", ""] + head
     lines += [f"| {g} | " + " | ".join(f"{row[c]:.3f}" for c in CRITERIA) + " |" for g, row in raw.items()]
+    if intervals is not None:
+        lines += ["", "Group means of the raw criteria, 95% Student-t interval over the runs (pretraining seeds):", ""]
+        cell = "{0:.3f} [{1:.3f}, {2:.3f}]".format
+        lines += head + [f"| {g} | " + " | ".join(cell(*v[c]) for c in CRITERIA) + " |" for g, v in intervals.items()]
     lines += ["", "| reward | category | agent | " + " | ".join(CRITERIA) + " |",
               "|---|---|---|" + "---|" * len(CRITERIA)]  # fmt: skip
     for reward, row in table.items():

@@ -293,7 +293,7 @@ class PaperRun:
         title = f"{type(cfg.env).name}: novel rewards ({cfg.seeds} pretraining seed{'s' if cfg.seeds != 1 else ''})"
         result = novel_reward_table(agents, self.out, novel, log=self.log, title=title,
                                     cache=self.out / "novel_rewards_runs")  # a killed stage keeps finished agents
-        return {"groups": result["groups"], "raw_groups": result["raw_groups"]}
+        return {key: result[key] for key in ("groups", "raw_groups", "raw_intervals")}
 
 
 def main(argv=None) -> dict:

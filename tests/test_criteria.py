@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from eval.criteria import CRITERIA, episode_criteria, group_means, mean_interval, normalise
+from eval.criteria import CRITERIA, episode_criteria, group_intervals, group_means, mean_interval, normalise
 
 
 def test_criteria_on_hand_made_traces():
@@ -50,3 +50,18 @@ def test_group_means_normalise_over_all_rewards_and_agents():
     np.testing.assert_allclose(groups["b / observational"]["speed"], 0.5)
     raw = group_means(per_reward, categories, normalised=False)
     np.testing.assert_allclose(raw["b / spatial"]["total_reward"], 0.5)
+
+
+def test_group_intervals_spread_over_runs():
+    """A group's interval is over runs of the run's mean over the group's rewards (and episodes); its mean is the
+    raw group mean of the per-reward means."""
+    categories = {"r1": "spatial", "r2": "spatial", "r3": "observational"}
+    run = lambda a, b, c: {r: dict.fromkeys(CRITERIA, np.array([v, v])) for r, v in zip(categories, (a, b, c))}
+    runs = [run(0.0, 1.0, 0.2), run(1.0, 2.0, 0.2), run(2.0, 3.0, 0.2)]  # spatial group per run: 0.5, 1.5, 2.5
+    out = group_intervals({"a": runs}, categories)
+    assert set(out) == {"a / spatial", "a / observational"}
+    np.testing.assert_allclose(out["a / spatial"]["speed"], mean_interval([0.5, 1.5, 2.5]))
+    np.testing.assert_allclose(out["a / observational"]["speed"], [0.2, 0.2, 0.2])
+    means = {"a": {r: {c: np.mean([np.mean(x[r][c]) for x in runs]) for c in CRITERIA} for r in categories}}
+    raw = group_means(means, categories, normalised=False)
+    np.testing.assert_allclose(out["a / spatial"]["attainment"][0], raw["a / spatial"]["attainment"])
