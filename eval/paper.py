@@ -20,7 +20,8 @@ kept, an interrupted goal model or pretraining run resumes from its last checkpo
 ``paper_run.json`` records the run's config; a folder holding another config is refused. ``--preset cpu`` fits
 this project's 2-core CPU (its budgets are in ``PRESETS`` and the README), ``--preset paper`` uses the paper's
 (A.3-A.4: for a GPU), ``--preset toy`` checks the pipeline in minutes; ``--seeds``, ``--goal-updates`` (one number
-for every learned space) and ``--pretrain-env-steps`` change the preset's budgets (recorded in ``paper_run.json``).
+for every learned space) and ``--pretrain-env-steps`` change the preset's budgets (recorded in ``paper_run.json``);
+FetchPush runs on the ``workspace`` camera unless ``--camera crl`` (``PAPER_ENV_FIELDS``).
 The JSON of reward encoding is
 ``{"<reward>": {"category": ..., "lattice": auc, "paper": auc, "observational": auc, "labels": ...}}``.
 """
@@ -87,9 +88,17 @@ class PaperRunConfig:
     seed: int = 0
 
 
+PAPER_ENV_FIELDS = {"fetchpush": {"camera": "workspace"}}
+"""Env fields of every preset's run: FetchPush's images come from the ``workspace`` camera (over the table and
+the floor around it), since contrastive RL's camera, the paper's stated one, shows no block off the table
+(``envs/fetchpush_brax/camera.py``); ``--camera crl`` runs that one."""
+
+
 def _cfg(env_name: str, **fields) -> PaperRunConfig:
-    env = envs.make_config(env_name)
-    return PaperRunConfig(env=env, goal_model=default_config(env_name), crl=preset(env_name), **fields)
+    env = envs.make_config(env_name, **PAPER_ENV_FIELDS.get(env_name, {}))
+    goal_model = dataclasses.replace(default_config(env_name), env=env)
+    crl = dataclasses.replace(fields.pop("crl", None) or preset(env_name), env=env)
+    return PaperRunConfig(env=env, goal_model=goal_model, crl=crl, **fields)
 
 
 def make_preset(env_name: str, name: str) -> PaperRunConfig:
@@ -104,6 +113,7 @@ def make_preset(env_name: str, name: str) -> PaperRunConfig:
         return CPU_PRESETS[env_name]()
     if name == "toy":
         tiny = preset(env_name, "tiny")
+        tiny = dataclasses.replace(tiny, env=dataclasses.replace(tiny.env, **PAPER_ENV_FIELDS.get(env_name, {})))
         goal = dataclasses.replace(default_config(env_name), env=tiny.env, num_trajectories=16,
                                    heldout_trajectories=4, trajectory_length=16, trajectories_per_update=4, chunk=5,
                                    eval_every=10, progress=False)  # fmt: skip
@@ -119,6 +129,18 @@ def make_preset(env_name: str, name: str) -> PaperRunConfig:
                               novel=NovelRewardConfig(budget=40, episode_length=5, num_envs=8, eval_episodes=8,
                                                       generator_steps=5))  # fmt: skip
     raise ValueError(f"unknown preset {name!r}; valid choices: 'cpu', 'paper', 'toy'")
+
+
+def with_camera(config: PaperRunConfig, camera: str | None) -> PaperRunConfig:
+    """``config`` with FetchPush's image camera ``camera`` (``None``: kept); refused for other envs."""
+    if camera is None:
+        return config
+    if type(config.env).name != "fetchpush":
+        raise ValueError(f"--camera applies to fetchpush only, not {type(config.env).name!r}")
+    env = dataclasses.replace(config.env, camera=camera)
+    parts = {name: dataclasses.replace(getattr(config, name), env=env)
+             for name in ("goal_model", "crl") if getattr(config, name) is not None}  # fmt: skip
+    return dataclasses.replace(config, env=env, **parts)
 
 
 def with_budgets(config: PaperRunConfig, seeds: int | None = None, goal_updates: int | None = None,
@@ -307,11 +329,14 @@ def main(argv=None) -> dict:
                         help="updates of every learned goal space, one number for all (default: the preset's)")
     parser.add_argument("--pretrain-env-steps", type=int, default=None,
                         help="env steps of every agent's pretraining (default: the preset's)")
+    parser.add_argument("--camera", choices=("workspace", "crl"), default=None,
+                        help="fetchpush only: the image camera (default: the preset's, workspace)")
     args = parser.parse_args(argv)
 
     def run():
         config = with_budgets(make_preset(args.env, args.preset), args.seeds, args.goal_updates,
                               args.pretrain_env_steps)
+        config = with_camera(config, args.camera)
         out = args.out or Path("runs/paper") / args.env
         return PaperRun(config, out).run()
 

@@ -184,6 +184,10 @@ def test_sample_states(env):
     over = off == 0
     np.testing.assert_allclose(pos[over, 5], S.BLOCK_REST_Z)
     np.testing.assert_allclose(pos[~over, 5], S.BLOCK_HALF)
+    # every block whole on the table top or clear of the table's sides (none inside the table)
+    dist = np.abs(pos[:, 3:5] - S.TABLE_POS[:2])  # f32[512, 2]
+    assert np.all(dist[over] <= S.TABLE_HALF[:2] - S.BLOCK_HALF + 1e-6)
+    assert np.all(np.any(dist[~over] >= S.TABLE_HALF[:2] + S.BLOCK_HALF - 1e-6, axis=1))
     for r in ("top", "left", "bottom", "right"):
         assert np.asarray(env.rewards[f"block_region_{r}"](states)).mean() > 0.1
 
@@ -409,3 +413,31 @@ def test_image_env_steps_and_resets(image_env, image_reset, image_step):
     q = state.q
     np.testing.assert_array_equal(np.asarray(state.obs), np.asarray(image_env.render(q)))
     assert not np.array_equal(np.asarray(state.final_obs), np.asarray(state.obs))
+
+
+def test_workspace_camera_sees_block_and_gripper_everywhere():
+    """``camera="workspace"``: kernel and reference agree, and the block and the gripper are in view in nearly
+    every diverse state, the block off the table too (contrastive RL's camera sees none of those)."""
+    from envs.fetchpush_brax import reference, render
+
+    env = envs.make("fetchpush", num_envs=4, obs_type="image", n_substeps=1, camera="workspace")
+    camera = env.camera
+    states = jax.jit(env.sample_states, static_argnums=1)(jax.random.key(8), 256)
+    q = states.q
+    grip, block, quat = q[:, :3] + jnp.asarray(S.GRIPPER_HOME), q[:, 3:6], q[:, 6:10]
+    warp_render = jax.jit(lambda g, b, r: render.render(camera, g, b, r))
+    images = np.asarray(warp_render(grip, block, quat))  # u8[256, 64, 64, 3]
+    _compare(images, np.asarray(jax.jit(lambda g, b, r: reference.render(camera, g, b, r))(grip, block, quat)))
+    np.testing.assert_array_equal(np.asarray(states.obs), images)
+    away = jnp.broadcast_to(jnp.asarray([10.0, 10.0, -5.0]), block.shape)  # out of every view
+    block_seen = np.any(images != np.asarray(warp_render(grip, away, quat)), axis=(1, 2, 3))  # bool[256]
+    no_grip = np.asarray(warp_render(away + 1.0, block, quat))
+    grip_seen = np.any(images != no_grip, axis=(1, 2, 3))
+    alone_seen = np.any(no_grip != np.asarray(warp_render(away + 1.0, away, quat)), axis=(1, 2, 3))
+    off = np.asarray(env.rewards["block_off_table"](states)) > 0
+    assert 0.3 < off.mean() < 0.7
+    assert block_seen.mean() >= 0.95 and block_seen[off].mean() >= 0.9, (block_seen.mean(), block_seen[off].mean())
+    assert alone_seen.all()  # only the gripper above it ever hides the block
+    assert grip_seen.all()
+    with pytest.raises(ValueError, match="camera"):
+        FetchPushConfig(camera="side")

@@ -1,11 +1,23 @@
-"""The fixed camera of image-based FetchPush (contrastive RL), the scene's rendered primitives and their shading.
+"""The fixed cameras of image-based FetchPush, the scene's rendered primitives and their shading.
 
-The camera looks at ``(1.25, 0.8, 0.4)`` from distance 0.65, azimuth 90 degrees, elevation -40 degrees
-(MuJoCo's free-camera convention: it sits at ``lookat - distance * forward``, ``forward = (cos el cos az, cos
-el sin az, sin el)``), vertical field of view 45 degrees (MuJoCo's default). Image right is world ``+x``,
-image up is away from the camera (``+y``) and up. Pixel ``(row, col)``'s ray is ``forward + sx * right + sy *
-up`` with ``sx = (2 (col + 0.5) / S - 1) tan(fovy / 2)``, ``sy = -(2 (row + 0.5) / S - 1) tan(fovy / 2)`` (not
-normalised).
+Two views (``VIEWS``), each a look-at point, a distance, an azimuth, an elevation and a vertical field of view
+(MuJoCo's free-camera convention: the camera sits at ``lookat - distance * forward``, ``forward = (cos el cos
+az, cos el sin az, sin el)``):
+
+- ``crl``: contrastive RL's (Eysenbach et al.'s ``camera2``, the paper's stated task): look-at ``(1.25, 0.8,
+  0.4)``, distance 0.65, azimuth 90 degrees, elevation -40 degrees, field of view 45 degrees (MuJoCo's default).
+  It sees the table from ``y = 0.52`` on and none of the floor beside it: a block pushed off the table leaves
+  the image.
+- ``workspace``: from 6 m above the table's centre, looking (almost) straight down with a narrow 10-degree field
+  of view, so that the whole workspace of ``FetchPush.sample_states`` (the table and 0.1 m around it) is in view
+  at every height the gripper reaches, nearly orthographically (about 1.6 cm per pixel on the table top; the
+  table's sides hide at most 2.5 cm of the floor beside them), and the floor is coloured apart from the block
+  (Fetch's floor and block are the same dark grey). Every Table-1 reward (off the table, the border, the halves)
+  is then visible in the image; only the gripper, right above the block, hides it.
+
+Image right is world ``+x``, image up is away from the camera (``+y``) and up. Pixel ``(row, col)``'s ray is
+``forward + sx * right + sy * up`` with ``sx = (2 (col + 0.5) / S - 1) tan(fovy / 2)``, ``sy = -(2 (row + 0.5) / S
+- 1) tan(fovy / 2)`` (not normalised).
 
 The table, the floor (Fetch's finite ``floor0``) and the sky never move: their image (``bg_px``: packed ``r +
 256 g + 65536 b``) and depth along each pixel's ray (``bg_t``) are traced once when the camera is made, with
@@ -34,11 +46,25 @@ from envs.fetchpush_brax import scene as S
 from envs.fetchpush_brax.raycast import AMBIENT, BOX, CAPSULE, DIFFUSE, FAR, HEADLIGHT, LIGHT, SPHERE, trace
 from envs.raster import pack_rgb, pixel_offsets
 
-LOOKAT = (1.25, 0.8, 0.4)
-DISTANCE = 0.65
-AZIMUTH_DEG = 90.0
-ELEVATION_DEG = -40.0
-FOVY_DEG = 45.0
+
+@dataclasses.dataclass(frozen=True)
+class View:
+    """Where a camera looks from (MuJoCo's free-camera parameters) and the floor's colour it renders."""
+
+    lookat: tuple[float, float, float]
+    distance: float
+    azimuth_deg: float
+    elevation_deg: float
+    fovy_deg: float
+    floor_rgb: tuple[float, float, float]  # RGB in [0, 1]
+
+
+VIEWS = {
+    "crl": View((1.25, 0.8, 0.4), 0.65, 90.0, -40.0, 45.0, S.RGB_FLOOR),
+    # -89.5, not -90: image right stays forward x world up (world +x)
+    "workspace": View((float(S.TABLE_POS[0]), float(S.TABLE_POS[1]), S.TABLE_TOP), 6.0, 90.0, -89.5, 10.0,
+                      (0.55, 0.42, 0.30)),
+}
 # name, kind, size, offset from the grip point (None: the block, at its own pose), colour
 PRIMITIVES = (
     ("block", BOX, (S.BLOCK_HALF,) * 3, None, S.RGB_BLOCK),
@@ -71,6 +97,7 @@ class Camera:
     """Static camera and scene constants (numpy), shared by the Warp renderer and the JAX reference."""
 
     image_size: int
+    view: str  # a key of VIEWS
     origin: np.ndarray  # f32[3]
     forward: np.ndarray  # f32[3]: unit view direction (the headlight's)
     right: np.ndarray  # f32[3]: unit image-right direction
@@ -86,16 +113,20 @@ class Camera:
     bg_px: np.ndarray  # u32[S * S]: its packed colour
 
 
-def make_camera(image_size: int = 64) -> Camera:
-    """The camera of the module docstring for ``image_size`` x ``image_size`` images."""
-    az, el = math.radians(AZIMUTH_DEG), math.radians(ELEVATION_DEG)
+def make_camera(image_size: int = 64, view: str = "crl") -> Camera:
+    """The camera ``view`` (a key of ``VIEWS``; see the module docstring) for ``image_size`` x ``image_size``
+    images."""
+    if view not in VIEWS:
+        raise ValueError(f"unknown camera view {view!r}; valid choices: {sorted(VIEWS)}")
+    v = VIEWS[view]
+    az, el = math.radians(v.azimuth_deg), math.radians(v.elevation_deg)
     forward = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-    origin = (np.asarray(LOOKAT) - DISTANCE * forward).astype(np.float32)
+    origin = (np.asarray(v.lookat) - v.distance * forward).astype(np.float32)
     right = np.cross(forward, [0.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
     up = np.cross(right, forward)
-    tan = math.tan(math.radians(FOVY_DEG) / 2)
-    s = pixel_offsets(image_size, FOVY_DEG)
+    tan = math.tan(math.radians(v.fovy_deg) / 2)
+    s = pixel_offsets(image_size, v.fovy_deg)
     sx, sy = np.meshgrid(s, -s)  # [row, col]
     rays = (forward + sx[..., None] * right + sy[..., None] * up).reshape(-1, 3).astype(np.float32)
     forward = forward.astype(np.float32)
@@ -110,7 +141,7 @@ def make_camera(image_size: int = 64) -> Camera:
     on_floor = (dz < 0) & np.all(np.abs(hit - S.FLOOR_CENTRE) <= S.FLOOR_HALF, axis=1)
     floor_t = np.where(on_floor, floor_t, FAR).astype(np.float32)
     floor_shade = AMBIENT + DIFFUSE * max(float(LIGHT[2]), 0.0) + HEADLIGHT * max(-float(forward[2]), 0.0)
-    floor_rgb = np.minimum((np.asarray(S.RGB_FLOOR) * 255).astype(np.float32) * np.float32(floor_shade), 255.0)
+    floor_rgb = np.minimum((np.asarray(v.floor_rgb) * 255).astype(np.float32) * np.float32(floor_shade), 255.0)
     sky_rgb = np.round(np.asarray(S.RGB_SKY) * 255).astype(np.float32)
     bg_rgb = np.floor(np.where(on_floor[:, None], floor_rgb, sky_rgb)).astype(np.float32)
     table = np.concatenate([S.TABLE_POS, np.eye(3, dtype=np.float32).reshape(9)])[None, None]  # f32[1, 1, 12]
@@ -129,6 +160,7 @@ def make_camera(image_size: int = 64) -> Camera:
     bg_px = pack_rgb(colour)
     return Camera(
         image_size=image_size,
+        view=view,
         origin=origin,
         forward=forward,
         right=right.astype(np.float32),

@@ -6,9 +6,10 @@ observation    ``obs_type="state"``: ``f32[B, 25]``, Fetch's layout: grip positi
                velocity minus the grip's (3), block angular velocity (3), grip velocity (3), finger velocity
                (2); velocities times the control period 0.04 s as in Gymnasium-Robotics. The fingers are
                closed (FetchPush blocks the gripper): finger state and velocity 0, as Fetch reports them.
-               ``obs_type="image"``: ``u8[B, S, S, 3]`` (``S = image_size``) from the fixed camera of
-               contrastive RL (look-at ``(1.25, 0.8, 0.4)``, distance 0.65, azimuth 90, elevation -40),
-               rendered by a Warp raycaster (``render.py``) or its pure-JAX reference (``reference.py``)
+               ``obs_type="image"``: ``u8[B, S, S, 3]`` (``S = image_size``) from a fixed camera
+               (``camera``: contrastive RL's, look-at ``(1.25, 0.8, 0.4)``, distance 0.65, azimuth 90,
+               elevation -40, by default; or ``workspace``, from above; ``camera.py``), rendered by a
+               Warp raycaster (``render.py``) or its pure-JAX reference (``reference.py``)
 goal           same shape as ``obs``: the block at the target (on the table) and the gripper next to it,
                on the side it came from (5 cm before the target along the start-to-target direction)
 action         ``f32[B, 4]`` in ``[-1, 1]``: grip ``dx, dy, dz`` (times 0.05 m, added to the servo target,
@@ -68,6 +69,9 @@ class FetchPushConfig:
     obs_type: Literal["image", "state"] = "image"
     image_size: int = 64
     render_impl: Literal["warp", "reference"] = "warp"
+    camera: Literal["crl", "workspace"] = "crl"
+    """The image camera (``camera.VIEWS``): contrastive RL's (the paper's stated task; a block off the table is out
+    of view) or ``workspace``, from above over the table and the floor around it (every Table-1 reward in view)."""
     episode_length: int = 50
     n_substeps: int = S.N_SUBSTEPS
     """Physics substeps per env step; 20 is Fetch's (tests use fewer where exact physics does not matter)."""
@@ -93,6 +97,7 @@ class FetchPushConfig:
     def __post_init__(self):
         check_choice("obs_type", self.obs_type, ("image", "state"))
         check_choice("render_impl", self.render_impl, ("warp", "reference"))
+        check_choice("camera", self.camera, ("crl", "workspace"))
         for name in ("image_size", "episode_length", "n_substeps", "chunk_size"):
             set_field(self, name, check_positive_int(name, getattr(self, name)))
         set_field(self, "terminate_at_goal", check_bool("terminate_at_goal", self.terminate_at_goal))
@@ -225,7 +230,7 @@ class FetchPush(Env):
         if config.obs_type == "image":
             from envs.fetchpush_brax import camera
 
-            self.camera = camera.make_camera(size)
+            self.camera = camera.make_camera(size, config.camera)
             if config.render_impl == "warp":
                 from envs.fetchpush_brax import render as impl
             else:
@@ -466,8 +471,9 @@ class FetchPush(Env):
     def sample_states(self, key: jax.Array, n: int) -> FetchPushState:
         """``n`` states independent of any policy: grip ``x, y`` uniform over the workspace (the table and
         0.1 m around it), ``z`` uniform in ``[0.42, 0.6]``; block ``x, y`` uniform over the same area (so some
-        off the table), resting on the table top or, off it, on the floor, with a uniform yaw. Each observed
-        (rendered for images); the goals are those of fresh episodes."""
+        off the table), resting on the table top (a centre within 2.5 cm of an edge pulled in) or, off it, on the
+        floor (a centre within 2.5 cm of the table's side pushed out, clear of the table), with a uniform yaw.
+        Each observed (rendered for images); the goals are those of fresh episodes."""
         n = check_positive_int("n", n)
         if not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive int, got {n!r}")
@@ -483,9 +489,16 @@ class FetchPush(Env):
             axis=1,
         )
         bxy = jnp.stack([lo[0] + u[:, 3] * (hi[0] - lo[0]), lo[1] + u[:, 4] * (hi[1] - lo[1])], axis=1)
-        over = (jnp.abs(bxy[:, 0] - S.TABLE_POS[0]) <= S.TABLE_HALF[0] - S.BLOCK_HALF) & (
-            jnp.abs(bxy[:, 1] - S.TABLE_POS[1]) <= S.TABLE_HALF[1] - S.BLOCK_HALF
-        )
+        # A centre over the table rests on it, pulled in to hold the whole block; one off it rests on the floor,
+        # pushed out to clear the table's sides (no block inside the table).
+        centre, half = jnp.asarray(S.TABLE_POS[:2]), jnp.asarray(S.TABLE_HALF[:2])
+        rel = bxy - centre  # f32[n, 2]
+        over = jnp.all(jnp.abs(rel) <= half, axis=1)  # bool[n]
+        inside = centre + jnp.clip(rel, -(half - S.BLOCK_HALF), half - S.BLOCK_HALF)
+        gap = jnp.abs(rel) - half  # f32[n, 2]: > 0 on the sides the centre lies beyond
+        beyond = gap >= jnp.max(gap, axis=1, keepdims=True)  # bool[n, 2]: the side it left by the most
+        pushed = jnp.where(beyond, jnp.sign(rel) * jnp.maximum(jnp.abs(rel), half + S.BLOCK_HALF), rel)
+        bxy = jnp.where(over[:, None], inside, centre + pushed)
         bz = jnp.where(over, S.BLOCK_REST_Z, S.BLOCK_HALF)
         yaw = u[:, 5] * jnp.float32(2 * math.pi)
         quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros(n), jnp.zeros(n), jnp.sin(yaw / 2)], axis=1)
