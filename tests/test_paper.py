@@ -10,7 +10,7 @@ import pytest
 
 import envs
 from eval.criteria import CRITERIA
-from eval.paper import STAGES, PaperRun, make_preset, with_budgets
+from eval.paper import STAGES, PaperRun, make_preset, with_budgets, with_camera
 
 
 def run_toy(env_name: str, out, **changes) -> dict:
@@ -85,6 +85,19 @@ def test_budget_flags_set_every_space_alike_and_refuse_bad_values():
     for bad in (0, -3, 2.5, True):
         with pytest.raises(ValueError, match=r"--seeds must be (a positive|an) int"):
             with_budgets(base, seeds=bad)
+
+
+def test_fetchpush_runs_on_one_camera_everywhere():
+    """FetchPush's presets use the workspace camera for the goal models, the agents and the evaluation alike;
+    ``--camera`` changes all three and is refused for other envs."""
+    for name in ("cpu", "paper"):
+        config = make_preset("fetchpush", name)
+        assert {config.env.camera, config.goal_model.env.camera, config.crl.env.camera} == {"workspace"}
+        crl = with_camera(config, "crl")
+        assert {crl.env.camera, crl.goal_model.env.camera, crl.crl.env.camera} == {"crl"}
+        assert with_camera(config, None) == config
+    with pytest.raises(ValueError, match="fetchpush only"):
+        with_camera(make_preset("maze", "cpu"), "crl")
 
 
 def test_the_demos_goal_model_runs_are_valid_configs(tmp_path):
