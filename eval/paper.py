@@ -94,11 +94,18 @@ the floor around it), since contrastive RL's camera, the paper's stated one, sho
 (``envs/fetchpush_brax/camera.py``); ``--camera crl`` runs that one."""
 
 
+def _with_env(config: PaperRunConfig, env) -> PaperRunConfig:
+    """``config`` on env config ``env`` everywhere: the run's, the goal models' and the agents' (the run trains and
+    evaluates on ``config.env``; the others are recorded alike)."""
+    parts = {name: dataclasses.replace(getattr(config, name), env=env)
+             for name in ("goal_model", "crl") if getattr(config, name) is not None}  # fmt: skip
+    return dataclasses.replace(config, env=env, **parts)
+
+
 def _cfg(env_name: str, **fields) -> PaperRunConfig:
     env = envs.make_config(env_name, **PAPER_ENV_FIELDS.get(env_name, {}))
-    goal_model = dataclasses.replace(default_config(env_name), env=env)
-    crl = dataclasses.replace(fields.pop("crl", None) or preset(env_name), env=env)
-    return PaperRunConfig(env=env, goal_model=goal_model, crl=crl, **fields)
+    crl = fields.pop("crl", None) or preset(env_name)
+    return _with_env(PaperRunConfig(env=env, goal_model=default_config(env_name), crl=crl, **fields), env)
 
 
 def make_preset(env_name: str, name: str) -> PaperRunConfig:
@@ -137,10 +144,7 @@ def with_camera(config: PaperRunConfig, camera: str | None) -> PaperRunConfig:
         return config
     if type(config.env).name != "fetchpush":
         raise ValueError(f"--camera applies to fetchpush only, not {type(config.env).name!r}")
-    env = dataclasses.replace(config.env, camera=camera)
-    parts = {name: dataclasses.replace(getattr(config, name), env=env)
-             for name in ("goal_model", "crl") if getattr(config, name) is not None}  # fmt: skip
-    return dataclasses.replace(config, env=env, **parts)
+    return _with_env(config, dataclasses.replace(config.env, camera=camera))
 
 
 def with_budgets(config: PaperRunConfig, seeds: int | None = None, goal_updates: int | None = None,

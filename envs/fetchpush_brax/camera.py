@@ -97,7 +97,6 @@ class Camera:
     """Static camera and scene constants (numpy), shared by the Warp renderer and the JAX reference."""
 
     image_size: int
-    view: str  # a key of VIEWS
     origin: np.ndarray  # f32[3]
     forward: np.ndarray  # f32[3]: unit view direction (the headlight's)
     right: np.ndarray  # f32[3]: unit image-right direction
@@ -160,7 +159,6 @@ def make_camera(image_size: int = 64, view: str = "crl") -> Camera:
     bg_px = pack_rgb(colour)
     return Camera(
         image_size=image_size,
-        view=view,
         origin=origin,
         forward=forward,
         right=right.astype(np.float32),
