@@ -1,8 +1,10 @@
 """One goal space's learning curve, with reward encoding at every point: ``python -m eval.goal_curve
-[--goal-space paper] [--updates 6400] [--every 800] [--out runs/goal_curve/gridworld_paper] [--resume]``.
+[--env gridworld] [--goal-space paper] [--updates 6400] [--every 800] [--out runs/goal_curve/<env>_<space>]
+[--resume]``.
 
-Trains the space on GridWorld's diverse data (``learn.goals.train``: content labels, the long-range LiDAR) and at
-every ``--every`` updates records its diagnostics (distinct codes, held-out pair accuracy per pair kind) and its
+Trains the space on an env's diverse data (``learn.goals.train``'s default data for the env, content labels, the
+env config of ``eval.paper``'s runs: GridWorld's long-range LiDAR, FetchPush's workspace camera) and at every
+``--every`` updates records its diagnostics (distinct codes, held-out pair accuracy per pair kind) and its
 reward-encoding AUC (every reward encoded from diverse states by the paper's generator, or by the lattice's exact
 join, scored on held-out states; category means) in ``curve.json``, drawn in ``curve.png``. The defaults take
 the paper's space through its whole warm-up (50,000 env steps at 16 per update: 3,125 updates) and more than as
@@ -13,17 +15,19 @@ one (the curve keeps its points).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import jax
 
 import envs
 from eval.goal_eval import category_means, reward_encoding, write_json
+from eval.paper import PAPER_ENV_FIELDS
 from eval.plots import plt, save
 from learn.cli import check_writable, run_cli
 from learn.goals import RewardEncodingConfig, make_goal_config
 from learn.goals.labels import LABELS
-from learn.goals.train import TrainConfig, train
+from learn.goals.train import default_config, train
 from learn.records import read_record
 
 
@@ -64,6 +68,7 @@ def plot_curve(curve: list[dict], path: Path, title: str, warmup_updates: int | 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m eval.goal_curve", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", choices=sorted(envs.CONFIGS), default=envs.DEFAULT_ENV)
     parser.add_argument("--goal-space", default="paper", choices=("lattice", "paper", "paper_usage"))
     parser.add_argument("--updates", type=int, default=6400)
     parser.add_argument("--every", type=int, default=800, help="updates between curve points (and checkpoints)")
@@ -71,32 +76,35 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--reward-train", type=int, default=20000)
     parser.add_argument("--reward-test", type=int, default=10000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("runs/goal_curve/gridworld_paper"))
+    parser.add_argument("--out", type=Path, default=None, help="default: runs/goal_curve/<env>_<goal space>")
     parser.add_argument("--resume", action="store_true", help="continue a killed run in --out")
     args = parser.parse_args(argv)
 
     def work():
         if args.every <= 0 or args.updates <= 0 or args.updates % args.every:
             raise ValueError(f"--updates ({args.updates}) must be a positive multiple of --every ({args.every})")
-        check_writable(args.out)
-        env_config = envs.make_config("gridworld", max_range=20.0)
-        config = TrainConfig(env=env_config, goal_space=make_goal_config(args.goal_space), labels=args.labels,
-                             updates=args.updates, chunk=min(100, args.every), eval_every=args.every,
-                             ckpt_every=args.every, seed=args.seed, out=args.out / "goal_model")  # fmt: skip
-        env = envs.make(env_config)
-        path = args.out / "curve.json"
+        out = args.out or Path("runs/goal_curve") / f"{args.env}_{args.goal_space}"
+        check_writable(out)
+        env_config = envs.make_config(args.env, **PAPER_ENV_FIELDS.get(args.env, {}))
+        base = default_config(args.env, args.goal_space)
+        config = dataclasses.replace(base, env=env_config, goal_space=make_goal_config(args.goal_space),
+                                     labels=args.labels, updates=args.updates, chunk=min(base.chunk, args.every),
+                                     eval_every=args.every, ckpt_every=args.every, seed=args.seed,
+                                     out=out / "goal_model")  # fmt: skip
+        env = envs.make(env_config, num_envs=1)
+        path = out / "curve.json"
         points = {p["update"]: p for p in read_record(path)["points"]} if args.resume and path.exists() else {}
         warmup = getattr(config.goal_space, "warmup_env_steps", 0)
         warmup_updates = warmup // config.goal_space.env_steps_per_update if warmup else None
-        title = f"GridWorld, {args.goal_space} goal space ({args.labels} labels, seed {args.seed})"
+        title = f"{args.env}, {args.goal_space} goal space ({args.labels} labels, seed {args.seed})"
 
         def on_diagnostics(step, space, params, diagnostics):
             key = jax.random.fold_in(jax.random.key(args.seed + 1), step)
             points[step] = curve_point(env, space, params, step, diagnostics, key, args.reward_train,
                                        args.reward_test)  # fmt: skip
             curve = [points[s] for s in sorted(points)]
-            write_json(path, {"config": {**vars(args), "out": str(args.out)}, "points": curve})
-            plot_curve(curve, args.out / "curve.png", title, warmup_updates)
+            write_json(path, {"config": {**vars(args), "out": str(out)}, "points": curve})
+            plot_curve(curve, out / "curve.png", title, warmup_updates)
             print(f"update {step}: codes {points[step]['codes']}, AUC {points[step]['auc']}", flush=True)
 
         train(config, resume=args.resume, on_diagnostics=on_diagnostics)
