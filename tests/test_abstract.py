@@ -69,7 +69,7 @@ def test_critic_loss_with_a_satisfied_negative_matches_hand_infonce():
     """The critic's loss on a constructed batch where row 1's reached state satisfies row 0's abstract goal: the
     InfoNCE leaves that pair out of row 0's denominators, exactly as the hand computation does."""
     loss = LossConfig(contrastive="sym", logsumexp_penalty=0.1)
-    nets = make_nets(NetworkConfig(critic_hidden=(16,), actor_hidden=(16,), latent_goal_norm=False),
+    nets = make_nets(NetworkConfig(critic_hidden=(16,), actor_hidden=(16,), latent_goal_norm=False, state_latent=False),
                      DiscreteActions(4), obs_rank=1, obs_goals=False)  # fmt: skip
     obs = jax.random.normal(jax.random.key(1), (4, 6))
     action = jnp.array([0, 1, 2, 3], jnp.int32)

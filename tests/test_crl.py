@@ -258,6 +258,43 @@ def test_fixed_goal_space_stays_fixed_and_its_goals_are_standardised():
     np.testing.assert_allclose(np.asarray(state.params.goal_stats.mean), np.asarray(goals.mean(0)), atol=0.15)
 
 
+@pytest.mark.parametrize("train_goal_space", [False, True])
+def test_state_latents_are_the_goal_spaces_encoding_of_each_observation(train_goal_space):
+    """``state_latent``: ``phi`` and the actor take, beside each observation, the goal space's latent of it: stored
+    at insert for a fixed space, encoded in the update for a jointly trained one; the same values either way."""
+    from learn.crl.losses import critic_loss
+    from learn.crl.train import Trainer
+
+    cfg = dataclasses.replace(TINY, goals="latent_single", updates_per_chunk=4, train_goal_space=train_goal_space)
+    space = MeanLinearGoals()
+    trainer = Trainer(cfg, space)
+    state = trainer.init(jax.random.key(0))
+    for _ in range(2):
+        state, _ = trainer.one(state)
+    assert trainer.nets.state_latent
+    buf = state.buffer
+    written = int(buf.count)
+    if not train_goal_space:  # features of s_t kept at insert
+        np.testing.assert_allclose(np.asarray(buf.obs_feat[:written]),
+                                   np.asarray(space.features(state.goal_params, buf.obs[:written])), rtol=1e-6)
+    else:
+        assert buf.obs_feat.shape[-1] == 0
+    batch = rb.sample_batch(buf, jax.random.key(1), 64, cfg.episode_length, 0.99, features=trainer.cache_features)
+    latent = trainer._obs_latents(state.goal_params, batch)  # f32[64, G]
+    np.testing.assert_allclose(np.asarray(latent), np.asarray(space.encode_single(state.goal_params, batch.obs)),
+                               rtol=1e-5, atol=1e-6)  # fmt: skip
+    # phi's first layer takes the observation and the latent; without the latent the loss refuses.
+    kernel = [x for x in jax.tree.leaves(state.params.sa) if x.ndim == 2][0]
+    assert kernel.shape[0] == 32 + space.goal_dim + 4  # LiDAR + latent + one-hot action
+    goal = space.encode_single(state.goal_params, batch.obs)
+    critic = (state.params.encoder, state.params.sa, state.params.goal)
+    with pytest.raises(ValueError, match="obs_latent"):
+        critic_loss(trainer.nets, critic, state.params, batch.obs, batch.action, goal, cfg.loss)
+    value, _ = critic_loss(trainer.nets, critic, state.params, batch.obs, batch.action, goal, cfg.loss,
+                           obs_latent=latent)  # fmt: skip
+    assert np.isfinite(float(value))
+
+
 @pytest.mark.parametrize("env, goals", [("maze", "observational"), ("fetchpush", "latent_sequence")])
 def test_crl_runs_on_image_and_continuous_envs(env, goals):
     """The maze: images through one shared CNN, discrete actions; FetchPush (state): continuous actions with the

@@ -16,7 +16,15 @@ from flax import struct
 
 from envs.core import DiscreteActions
 from learn.crl.config import CRLConfig
-from learn.crl.networks import CRLParams, Nets, features, goal_features, make_nets, scale_action, tanh_gaussian_sample
+from learn.crl.networks import (
+    CRLParams,
+    Nets,
+    goal_features,
+    make_nets,
+    scale_action,
+    state_features,
+    tanh_gaussian_sample,
+)
 from learn.goals import ObservationalConfig, make_goal_space
 from learn.goals.base import GoalSpace
 
@@ -59,22 +67,25 @@ def observation_space(obs_shape: tuple[int, ...]) -> GoalSpace:
     return make_goal_space(ObservationalConfig(), obs_shape)
 
 
-def actor_outputs(nets: Nets, params: CRLParams, obs: jax.Array, goal: jax.Array):
-    """The actor's logits (discrete) or ``(mean, log_std)`` for ``obs: [B, *obs]``, ``goal: f32[B, *goal]``."""
-    return nets.actor.apply(params.actor, features(nets, params.encoder, obs), goal_features(nets, params, goal))
+def actor_outputs(nets: Nets, params: CRLParams, obs: jax.Array, goal: jax.Array, obs_latent=None):
+    """The actor's logits (discrete) or ``(mean, log_std)`` for ``obs: [B, *obs]``, ``goal: f32[B, *goal]``
+    (``obs_latent: f32[B, G]``, the goal space's latent of ``obs``, for networks with ``state_latent``)."""
+    feat = state_features(nets, params, params.encoder, obs, obs_latent)
+    return nets.actor.apply(params.actor, feat, goal_features(nets, params, goal))
 
 
-def policy_action(nets: Nets, params: CRLParams, obs, goal, key, deterministic: bool):
-    """Actions for ``obs: [B, *obs]``, ``goal: f32[B, *goal]``: env actions and what ``phi`` / the buffer stores.
+def policy_action(nets: Nets, params: CRLParams, obs, goal, key, deterministic: bool, obs_latent=None):
+    """Actions for ``obs: [B, *obs]``, ``goal: f32[B, *goal]`` (and ``obs_latent``, see :func:`actor_outputs`):
+    env actions and what ``phi`` / the buffer stores.
 
     Discrete: ``int32[B]`` (both). Continuous: env action scaled to the box, and the squashed one in (-1, 1).
     """
     if isinstance(nets.actions, DiscreteActions):
-        logits = actor_outputs(nets, params, obs, goal)
+        logits = actor_outputs(nets, params, obs, goal, obs_latent)
         act = jnp.argmax(logits, -1) if deterministic else jax.random.categorical(key, logits, axis=-1)
         act = act.astype(jnp.int32)
         return act, act
-    mean, log_std = actor_outputs(nets, params, obs, goal)
+    mean, log_std = actor_outputs(nets, params, obs, goal, obs_latent)
     squashed = jnp.tanh(mean) if deterministic else tanh_gaussian_sample(key, mean, log_std)[0]
     return scale_action(nets.actions, squashed), squashed
 
@@ -103,7 +114,8 @@ class Agent:
     def act(self, obs: jax.Array, goal: jax.Array, key: jax.Array) -> jax.Array:
         """Env actions for observations ``[B, *obs]`` and goals ``f32[B, G]`` (from :meth:`goal`, a reward
         encoding, a join...)."""
-        return policy_action(self.nets, self.params, obs, goal, key, self.deterministic)[0]
+        latent = self.goal(obs) if self.nets.state_latent else None
+        return policy_action(self.nets, self.params, obs, goal, key, self.deterministic, latent)[0]
 
     def policy(self, goal: jax.Array | None = None):
         """``policy(state, key) -> action`` for ``envs.rollout``: conditioned on ``goal: f32[G]`` for every env, or

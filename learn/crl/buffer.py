@@ -28,6 +28,7 @@ class Buffer:
     next_obs: jax.Array  # f32[C, E, *obs]: s_{t+1}, the observation a_t reached
     next_ids: jax.Array  # int32[C, E]: identity of s_{t+1} under the run's labelling (-1 where not stored)
     next_feat: jax.Array  # f32[C, E, F]: a fixed goal space's features of s_{t+1} (F = 0 where not cached)
+    obs_feat: jax.Array  # f32[C, E, F']: its features of s_t (F' = 0 where the agent does not take them)
     episode: jax.Array  # int32[C, E]: per-env episode id, -1 where never written
     ptr: jax.Array  # int32[]: next row to write
     count: jax.Array  # int32[]: rows written so far, saturating at C
@@ -44,23 +45,26 @@ class Buffer:
 
 
 def init_buffer(capacity: int, num_envs: int, obs_shape, obs_dtype, action_shape, action_dtype,
-                feat_dim: int = 0) -> Buffer:  # fmt: skip
-    """An empty buffer (all ids ``-1``); ``feat_dim > 0`` keeps each reached observation's goal-space features."""
+                feat_dim: int = 0, obs_feat_dim: int = 0) -> Buffer:  # fmt: skip
+    """An empty buffer (all ids ``-1``); ``feat_dim > 0`` keeps each reached observation's goal-space features,
+    ``obs_feat_dim > 0`` each observation's (``s_t``: for agents that see their own observation's latent)."""
     return Buffer(
         obs=jnp.zeros((capacity, num_envs) + tuple(obs_shape), obs_dtype),
         action=jnp.zeros((capacity, num_envs) + tuple(action_shape), action_dtype),
         next_obs=jnp.zeros((capacity, num_envs) + tuple(obs_shape), obs_dtype),
         next_ids=jnp.full((capacity, num_envs), -1, jnp.int32),
         next_feat=jnp.zeros((capacity, num_envs, feat_dim), jnp.float32),
+        obs_feat=jnp.zeros((capacity, num_envs, obs_feat_dim), jnp.float32),
         episode=jnp.full((capacity, num_envs), -1, jnp.int32),
         ptr=jnp.zeros((), jnp.int32),
         count=jnp.zeros((), jnp.int32),
     )
 
 
-def insert(buffer: Buffer, obs, action, next_obs, episode, next_ids=None, next_feat=None) -> Buffer:
+def insert(buffer: Buffer, obs, action, next_obs, episode, next_ids=None, next_feat=None, obs_feat=None) -> Buffer:
     """Write ``T`` time steps for all envs (leading axes ``[T, E]``) at the write pointer (``next_ids``: the
-    identities of ``next_obs`` under the run's labelling; ``next_feat``: their goal-space features, where cached).
+    identities of ``next_obs`` under the run's labelling; ``next_feat``: their goal-space features, where cached;
+    ``obs_feat``: those of ``obs``, where kept).
 
     ``C`` must be a multiple of ``T`` (checked in the config), so a chunk never wraps.
     """
@@ -76,6 +80,7 @@ def insert(buffer: Buffer, obs, action, next_obs, episode, next_ids=None, next_f
         next_obs=put(buffer.next_obs, next_obs),
         next_ids=buffer.next_ids if next_ids is None else put(buffer.next_ids, next_ids),
         next_feat=buffer.next_feat if next_feat is None else put(buffer.next_feat, next_feat),
+        obs_feat=buffer.obs_feat if obs_feat is None else put(buffer.obs_feat, obs_feat),
         episode=put(buffer.episode, episode),
         ptr=(ptr + t) % buffer.capacity,
         count=jnp.minimum(buffer.count + t, buffer.capacity),
@@ -118,6 +123,7 @@ class Batch:
     goal_obs: jax.Array  # f32[B, S, *obs]: s_{t+1+k}, ... (S = 1 without sequences); [B, S, 0] with ``features``
     goal_feat: jax.Array  # f32[B, S, F]: their cached goal-space features ([B, S, 0] without ``features``)
     goal_mask: jax.Array  # bool[B, S]: valid goal steps (a prefix, at least one)
+    obs_feat: jax.Array  # f32[B, F']: the stored goal-space features of s_t (F' = 0 where not kept)
     row: jax.Array  # int32[B]: ring row of s_t (for tests)
     env: jax.Array  # int32[B]
     offset: jax.Array  # int32[B]: k, the goal's first step is next_obs[row + k]
@@ -166,6 +172,7 @@ def sample_batch(
         goal_obs=empty if features else goals,
         goal_feat=goals if features else empty,
         goal_mask=mask,
+        obs_feat=buffer.obs_feat[row, env],
         row=row,
         env=env,
         offset=offset,

@@ -51,6 +51,11 @@ class NetworkConfig:
     the actor (a goal space's latents are large and offset: unnormalised, the agent barely learns from them)."""
     goal_stats_rate: float = 0.01
     """EMA rate of those statistics (an exact running mean over the first ``1 / rate`` batches)."""
+    state_latent: bool = True
+    """Latent goals: ``phi(s, a)`` and the actor also see the goal space's latent of the agent's own observation
+    ``s`` (standardised as the goals are), so that the critic compares a state and a goal in one space, as
+    observational goals do (a function of what the agent observes, nothing more). Without it, the lattice agent
+    reached far GridWorld goals much less often than the observational one."""
 
     def __post_init__(self):
         _positive_int("repr_dim", self.repr_dim)

@@ -19,9 +19,9 @@ from learn.crl.networks import (
     Nets,
     action_features,
     energy,
-    features,
     goal_features,
     pairwise_energy,
+    state_features,
     tanh_gaussian_sample,
 )
 
@@ -59,17 +59,19 @@ def infonce(logits: jax.Array, contrastive: str, exclude: jax.Array | None = Non
 
 
 def critic_loss(nets: Nets, critic, params: CRLParams, obs, action, goal, loss: LossConfig,
-                exclude: jax.Array | None = None):  # fmt: skip
+                exclude: jax.Array | None = None, obs_latent: jax.Array | None = None):  # fmt: skip
     """InfoNCE over the batch (row ``i``'s positive is goal ``i``; :func:`infonce`) plus ``penalty * lse^2``.
 
     ``critic = (encoder, sa, goal)`` parameters (differentiated; the shared features train through this loss
     only); ``params`` gives the rest (goal statistics). ``obs: f32[B, *obs]``, ``action: int32[B] | f32[B, A]``
     (the stored action), ``goal: f32[B, *goal]``; ``exclude: bool[B, B]``: in-batch pairs that are not negatives
-    (``learn.crl.abstract.satisfied_negatives``), left out of the denominators, the accuracy and ``logits_neg``.
+    (``learn.crl.abstract.satisfied_negatives``), left out of the denominators, the accuracy and ``logits_neg``;
+    ``obs_latent: f32[B, G]``: the goal space's latent of ``obs`` (networks with ``state_latent``).
     Returns the scalar loss and metrics.
     """
     encoder, sa, goal_net = critic
-    phi = nets.sa.apply(sa, features(nets, encoder, obs), action_features(nets.actions, action))  # f32[B, K]
+    feat = state_features(nets, params, encoder, obs, obs_latent)  # f32[B, F (+ G)]
+    phi = nets.sa.apply(sa, feat, action_features(nets.actions, action))  # f32[B, K]
     psi = nets.goal.apply(goal_net, goal_features(nets, params, goal, encoder))  # f32[B, K]
     logits = pairwise_energy(phi, psi, nets.energy)  # f32[B, B]
     value, lse = infonce(logits, loss.contrastive, exclude)
@@ -107,14 +109,16 @@ def q_all_actions(nets: Nets, params: CRLParams, feat: jax.Array, goal_feat: jax
     return energy(phi, psi[:, None, :], nets.energy)
 
 
-def actor_loss(nets: Nets, actor_params, params: CRLParams, obs, goal, key, loss: LossConfig):
-    """Actor objective for ``obs: f32[B, *obs]``, ``goal: f32[B, *goal]``; the critic and the shared features in
+def actor_loss(nets: Nets, actor_params, params: CRLParams, obs, goal, key, loss: LossConfig,
+               obs_latent: jax.Array | None = None):  # fmt: skip
+    """Actor objective for ``obs: f32[B, *obs]``, ``goal: f32[B, *goal]`` (``obs_latent: f32[B, G]``: the goal
+    space's latent of ``obs``, for networks with ``state_latent``); the critic and the shared features in
     ``params`` are held fixed.
 
     Returns the scalar loss and metrics (including ``log_prob: f32[B]`` of sampled actions for the temperature).
     """
     critic = jax.lax.stop_gradient(params)
-    feat = features(nets, critic.encoder, obs)  # f32[B, F]
+    feat = state_features(nets, critic, critic.encoder, obs, obs_latent)  # f32[B, F (+ G)]
     goal_feat = goal_features(nets, critic, goal)  # f32[B, G]
     if isinstance(nets.actions, DiscreteActions):
         logits = nets.actor.apply(actor_params, feat, goal_feat)  # f32[B, n]

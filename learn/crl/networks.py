@@ -3,7 +3,9 @@
 Vector observations go into the MLPs as they are; image observations (rank 3) first through one Nature CNN
 (``learn/nets.py``) whose features all three share (trained by the critic's loss only). Discrete actions enter
 ``phi`` one-hot; the discrete actor outputs categorical logits, the continuous one the mean and log-std of a
-tanh-squashed Gaussian. ``Nets`` holds the (static) modules, ``CRLParams`` their parameters and the running
+tanh-squashed Gaussian. With latent goals (``state_latent``) ``phi`` and the actor also see the goal space's
+latent of their own observation (``state_features``), so that the critic compares a state and a goal in one
+space. ``Nets`` holds the (static) modules, ``CRLParams`` their parameters and the running
 statistics that standardise latent goals (``GoalStats``); ``init_params`` makes fresh ones.
 """
 
@@ -166,6 +168,9 @@ class Nets:
     """Goals are observations (through the shared features), else latent vectors of a goal space."""
     goal_norm: bool = struct.field(pytree_node=False, default=False)
     """Latent goals are standardised by ``CRLParams.goal_stats`` before ``psi`` and the actor."""
+    state_latent: bool = struct.field(pytree_node=False, default=False)
+    """``phi`` and the actor see the goal space's latent of the observation beside its features
+    (``NetworkConfig.state_latent``; latent goals only)."""
 
 
 def make_nets(network: NetworkConfig, actions, obs_rank: int = 1, obs_goals: bool = True) -> Nets:
@@ -182,12 +187,27 @@ def make_nets(network: NetworkConfig, actions, obs_rank: int = 1, obs_goals: boo
         energy=network.energy,
         obs_goals=obs_goals,
         goal_norm=network.latent_goal_norm and not obs_goals,
+        state_latent=network.state_latent and not obs_goals,
     )
 
 
 def features(nets: Nets, encoder_params, obs: jax.Array) -> jax.Array:
     """Shared observation features ``f32[N, F]`` of ``obs: f32[N, *obs]``."""
     return nets.encoder.apply(encoder_params, obs)
+
+
+def state_features(nets: Nets, params: CRLParams, encoder_params, obs: jax.Array,
+                   obs_latent: jax.Array | None) -> jax.Array:  # fmt: skip
+    """What ``phi`` and the actor see of ``obs: [N, *obs]``: its shared features ``f32[N, F]``, and with
+    ``nets.state_latent`` beside them the goal space's latent of ``obs`` (``obs_latent: f32[N, G]``, standardised
+    as goals are): ``f32[N, F + G]``."""
+    feat = features(nets, encoder_params, obs)
+    if not nets.state_latent:
+        return feat
+    if obs_latent is None:
+        raise ValueError("these networks take the goal space's latent of each observation (state_latent): pass "
+                         "obs_latent")
+    return jnp.concatenate([feat, goal_features(nets, params, obs_latent)], axis=-1)
 
 
 def goal_features(nets: Nets, params: CRLParams, goal: jax.Array, encoder_params=None) -> jax.Array:
@@ -205,13 +225,13 @@ def init_params(nets: Nets, key: jax.Array, obs: jax.Array, goal: jax.Array, los
     start from ``goal``'s)."""
     k_enc, k_sa, k_g, k_pi = jax.random.split(key, 4)
     encoder = nets.encoder.init(k_enc, obs)
-    feat = nets.encoder.apply(encoder, obs)
     stats = None
     if not nets.obs_goals:
         stats = GoalStats(mean=jnp.zeros(goal.shape[-1:]), sq=jnp.ones(goal.shape[-1:]), count=jnp.zeros(()))
         stats = stats.update(goal, 1.0)
     params = CRLParams(encoder=encoder, sa={}, goal={}, actor={}, log_alpha=jnp.zeros(()), goal_stats=stats)
     g = goal_features(nets, params, goal)
+    feat = state_features(nets, params, encoder, obs, goal)  # an example latent of the right size
     if isinstance(nets.actions, DiscreteActions):
         action = action_features(nets.actions, jnp.zeros(obs.shape[:1], jnp.int32))
     else:

@@ -113,6 +113,10 @@ class Trainer:
         self.cache_features = goal_space is not None and not self.train_goals
         """A fixed goal space: each reached observation's features are computed once, at insert, and pooled into
         goals at sampling (instead of encoding every batch's goal sequences again)."""
+        self.state_latent = self.nets.state_latent
+        """``phi`` and the actor see the goal space's latent of each observation (``NetworkConfig.state_latent``):
+        computed when acting, and for a batch's observations stored at insert (a fixed space) or encoded again in
+        every update (a jointly trained one)."""
         opt = config.optim
         self.tx_critic = _adam(opt.critic_lr, opt.max_grad_norm)
         self.tx_actor = _adam(opt.actor_lr, opt.max_grad_norm)
@@ -143,8 +147,9 @@ class Trainer:
         feat_dim = 0
         if self.cache_features:
             feat_dim = jax.eval_shape(self.goal_space.features, params0, env_state.obs[:1]).shape[-1]
+        obs_feat_dim = feat_dim if self.state_latent else 0
         buffer = rb.init_buffer(cfg.buffer_capacity, cfg.num_envs, spec.obs_shape, spec.obs_dtype, action_shape,
-                                jnp.int32 if self.discrete else jnp.float32, feat_dim)  # fmt: skip
+                                jnp.int32 if self.discrete else jnp.float32, feat_dim, obs_feat_dim)  # fmt: skip
         return TrainState(
             env_state=env_state,
             episode_id=jnp.zeros((cfg.num_envs,), jnp.int32),
@@ -167,8 +172,9 @@ class Trainer:
 
         def act(env_state, key):
             goal = self.goals.single(state.goal_params, env_state.goal)  # f32[E, G]
+            latent = self.goals.single(state.goal_params, env_state.obs) if self.state_latent else None  # f32[E, G]
             k_pi, k_eps, k_rand = jax.random.split(key, 3)
-            action, _ = policy_action(self.nets, state.params, env_state.obs, goal, k_pi, False)
+            action, _ = policy_action(self.nets, state.params, env_state.obs, goal, k_pi, False, latent)
             if cfg.explore_epsilon > 0:
                 explore = jax.random.uniform(k_eps, (cfg.num_envs,)) < cfg.explore_epsilon  # bool[E]
                 rand = spec.actions.sample(k_rand, cfg.num_envs)
@@ -213,7 +219,10 @@ class Trainer:
         ended = done.astype(jnp.int32)  # int32[T, E]
         episode = state.episode_id[None] + jnp.cumsum(ended, axis=0) - ended
         feats = self.goal_space.features(state.goal_params, next_obs) if self.cache_features else None  # [T, E, F]
-        buffer = self.dp.columns(rb.insert(state.buffer, obs, stored, next_obs, episode, ids, feats))
+        obs_feats = None
+        if self.cache_features and self.state_latent:
+            obs_feats = self.goal_space.features(state.goal_params, obs)  # f32[T, E, F]
+        buffer = self.dp.columns(rb.insert(state.buffer, obs, stored, next_obs, episode, ids, feats, obs_feats))
         stats = {"episodes": jnp.sum(done), "successes": jnp.sum(at_goal)}  # episodes ending at their goal
         return state.replace(env_state=env_state, episode_id=episode[-1] + ended[-1], buffer=buffer), stats
 
@@ -234,14 +243,15 @@ class Trainer:
         else:
             goal = self.goals.sequence(state.goal_params, batch.goal_obs, batch.goal_mask)
         goal = jax.lax.stop_gradient(goal)
+        obs_latent = self._obs_latents(state.goal_params, batch)
         if self.nets.goal_norm:  # the statistics first, so that this batch is standardised by them as well
             params = params.replace(goal_stats=params.goal_stats.update(goal, cfg.network.goal_stats_rate))
         # The actor and the temperature see the critic of before this step's critic update.
-        critic, opt_critic, metrics = self._critic(params, state.opt_critic, batch, goal, exclude)
+        critic, opt_critic, metrics = self._critic(params, state.opt_critic, batch, goal, exclude, obs_latent)
         if self.abstract:
             metrics |= abstract_metrics
         actor, opt_actor, opt_alpha, actor_metrics = self._actor(params, state.opt_actor, state.opt_alpha, batch,
-                                                                 goal, k_actor)  # fmt: skip
+                                                                 goal, k_actor, obs_latent)  # fmt: skip
         params = critic.replace(actor=actor.actor, log_alpha=actor.log_alpha)
         metrics |= actor_metrics
         goal_params, opt_goal = state.goal_params, state.opt_goal
@@ -251,6 +261,18 @@ class Trainer:
         state = state.replace(params=params, goal_params=goal_params, opt_critic=opt_critic, opt_actor=opt_actor,
                               opt_alpha=opt_alpha, opt_goal=opt_goal, updates=state.updates + 1)  # fmt: skip
         return state, metrics
+
+    def _obs_latents(self, goal_params, batch) -> jax.Array | None:
+        """``f32[B, G]``: the goal space's latents of the batch's observations (``None`` where the networks do not
+        take them), from the features stored at insert or, for a jointly trained space, encoded now."""
+        if not self.state_latent:
+            return None
+        if self.cache_features:
+            ones = jnp.ones(batch.obs_feat.shape[:1] + (1,), bool)  # bool[B, 1]: single observations
+            latent = self.goal_space.pool(goal_params, batch.obs_feat[:, None], ones)
+        else:
+            latent = self.goals.single(goal_params, batch.obs)
+        return jax.lax.stop_gradient(latent)
 
     def _abstract_goals(self, goal_params, batch, key):
         """``latent_abstract``: each row's goal ``f32[B, G]`` (a join for a fraction of the rows), the in-batch
@@ -268,10 +290,10 @@ class Trainer:
         exclude = ab.satisfied_negatives(space, goal_params, reached, goal, cfg.satisfied_energy)  # bool[B, B]
         return goal, exclude, metrics
 
-    def _critic(self, params: CRLParams, opt_state, batch, goal, exclude=None):
+    def _critic(self, params: CRLParams, opt_state, batch, goal, exclude=None, obs_latent=None):
         def loss(critic):
             return critic_loss(self.nets, critic, params, batch.obs, batch.action, goal, self.config.loss,
-                               exclude)  # fmt: skip
+                               exclude, obs_latent)  # fmt: skip
 
         critic = (params.encoder, params.sa, params.goal)
         (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(critic)
@@ -279,7 +301,7 @@ class Trainer:
         encoder, sa, goal_net = optax.apply_updates(critic, updates)
         return params.replace(encoder=encoder, sa=sa, goal=goal_net), opt_state, {"critic_loss": value, **metrics}
 
-    def _actor(self, params: CRLParams, opt_actor, opt_alpha, batch, goal, key):
+    def _actor(self, params: CRLParams, opt_actor, opt_alpha, batch, goal, key, obs_latent=None):
         """The actor (and, for continuous actions, the temperature), against the critic in ``params``. A fraction
         ``actor_random_goals`` of rows sees another row's goal (far goals, as at evaluation)."""
         cfg = self.config
@@ -289,7 +311,7 @@ class Trainer:
         actor_goal = jnp.where(use_other, jnp.roll(goal, 1, axis=0), goal)  # f32[B, *goal]
 
         def loss(actor):
-            return actor_loss(self.nets, actor, params, batch.obs, actor_goal, key, cfg.loss)
+            return actor_loss(self.nets, actor, params, batch.obs, actor_goal, key, cfg.loss, obs_latent)
 
         (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params.actor)
         updates, opt_actor = self.tx_actor.update(grads, opt_actor, params.actor)
