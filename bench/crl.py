@@ -8,7 +8,8 @@ the best of ``--repeats`` timed calls. Prints SGD updates/s and env steps/s per 
 "load_avg_1m", "load_avg_1m_end"}`` (the 1-minute load averages at the start and the end: this CPU is shared).
 
 ``--goals observational latent_sequence``: each goal mode in the same run (latent modes with a fresh ``--goal-space``,
-fixed unless ``--train-goal-space``); rows gain ``ratio_vs_observational``.
+fixed unless ``--train-goal-space``); rows gain ``ratio_vs_observational``. ``--without-state-latent`` times each
+latent mode again with ``state_latent`` off (the networks without the observation's own latent; rows say which).
 
 ``--devices 1 2``: data-parallel (``learn.crl.sharding``) over that many devices, each count in a subprocess
 with ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (on a GPU host: the first N GPUs). Rows gain
@@ -64,6 +65,7 @@ def bench_update(config, repeats: int = 3, devices: int = 0, goal_space: str = "
         "devices": max(devices, 1),
         "goals": config.goals,
         "train_goal_space": config.train_goal_space if config.goals != "observational" else None,
+        "state_latent": config.network.state_latent if config.goals != "observational" else None,
         "batch_size": config.batch_size,
         "num_envs": config.num_envs,
         "updates_per_s": updates / best,
@@ -83,6 +85,8 @@ def main(argv=None) -> dict:
                         help="goal modes to compare (each row gains ratio_vs_observational where it was measured)")
     parser.add_argument("--goal-space", default="lattice", help="the latent modes' goal space (a fresh one)")
     parser.add_argument("--train-goal-space", action="store_true", help="latent modes: train the space jointly")
+    parser.add_argument("--without-state-latent", action="store_true",
+                        help="latent modes: also time them with state_latent off")
     parser.add_argument("--devices", type=int, nargs="*", default=None,
                         help="device counts to compare, each in a subprocess with forced host devices (1 added)")
     parser.add_argument("--child-devices", type=int, default=0, help=argparse.SUPPRESS)  # one subprocess's count
@@ -96,18 +100,25 @@ def main(argv=None) -> dict:
     load = os.getloadavg()[0]
     rows = []
     for batch in args.batch_sizes or [base.batch_size]:
-        for goals in args.goals:
-            config = dataclasses.replace(base, batch_size=batch, goals=goals, train_goal_space=args.train_goal_space)
+        variants = [(g, True) for g in args.goals]
+        if args.without_state_latent:
+            variants += [(g, False) for g in args.goals if g != "observational"]
+        for goals, state_latent in variants:
+            network = dataclasses.replace(base.network, state_latent=state_latent)
+            config = dataclasses.replace(base, batch_size=batch, goals=goals, train_goal_space=args.train_goal_space,
+                                         network=network)  # fmt: skip
             row = bench_update(config, args.repeats, args.child_devices, args.goal_space)
             rows.append(row)
-            print(f"crl {args.env}/{args.preset} {goals:<16} devices={row['devices']} batch={batch:<5} "
+            name = goals if state_latent or goals == "observational" else f"{goals} (no state latent)"
+            print(f"crl {args.env}/{args.preset} {name:<16} devices={row['devices']} batch={batch:<5} "
                   f"envs={row['num_envs']:<4} {row['updates_per_s']:>8.1f} updates/s "
                   f"{row['env_steps_per_s']:>12,.0f} env steps/s", flush=True)
     reference = {r["batch_size"]: r["updates_per_s"] for r in rows if r["goals"] == "observational"}
     for r in rows:
         if r["batch_size"] in reference:
             r["ratio_vs_observational"] = r["updates_per_s"] / reference[r["batch_size"]]
-            print(f"  {r['goals']:<16} batch={r['batch_size']:<5} {r['ratio_vs_observational']:.2f}x observational")
+            name = r["goals"] if r["state_latent"] in (None, True) else f"{r['goals']} (no state latent)"
+            print(f"  {name:<16} batch={r['batch_size']:<5} {r['ratio_vs_observational']:.2f}x observational")
     result = {"env": args.env, "preset": args.preset, "rows": rows, "load_avg_1m": load,
               "load_avg_1m_end": os.getloadavg()[0], "device": str(jax.devices()[0]),
               "device_count": jax.device_count()}
