@@ -34,7 +34,7 @@ import numpy as np
 import envs
 from envs.checks import check_bool, check_positive_int, set_field
 from envs.core import NovelReward
-from eval.criteria import CRITERIA, episode_criteria, group_means, star_plot, summarise
+from eval.criteria import CRITERIA, episode_criteria, group_intervals, group_means, star_plot, summarise
 from eval.goal_eval import jitted_encoder
 from eval.novel_rewards import episode_runner
 from eval.novel_table import group_means_text, markdown, parse_runs, table_agents
@@ -191,7 +191,7 @@ def zero_shot_table(agents: dict, out: Path, config: ZeroShotConfig = ZeroShotCo
     env_config = next(iter(env_configs))
     rewards = zero_shot_rewards(env_config, config.beyond)
     categories = {r: rewards[r].category for r in rewards}
-    per_agent = {}
+    per_agent, per_run = {}, {}
     for name, method, runs in table_agents(agents):
         log(f"zero-shot ({name}, {method}): {len(rewards)} rewards x {len(runs)} runs, {config.episodes} episodes "
             f"of {config.episode_length} steps")  # fmt: skip
@@ -200,6 +200,7 @@ def zero_shot_table(agents: dict, out: Path, config: ZeroShotConfig = ZeroShotCo
             agent = Trainer(cfg, goal_space).agent(state, deterministic=False)
             results.append(zero_shot_evaluate(agent, env_config, rewards, jax.random.key(200 + j), config, method))
         per_agent[name] = {r: summarise([res[r] for res in results]) for r in rewards}
+        per_run[name] = results
     table = {r: {"category": categories[r], **{a: per_agent[a][r] for a in per_agent}} for r in rewards}
     (out / "zero_shot.json").write_text(json.dumps(table, indent=1))
 
@@ -219,13 +220,19 @@ def zero_shot_table(agents: dict, out: Path, config: ZeroShotConfig = ZeroShotCo
     groups, raw = group_means(means, cats), group_means(means, cats, normalised=False)
     star_plot(groups, out / "zero_shot_star.png", title or f"{type(env_config).name}: zero-shot novel rewards")
     text = "## Table-1 rewards, zero-shot" + (" (beside the adapted agents)" if adapted else "") + "\n\n"
-    text += markdown(compared, groups, raw, names)
+    intervals = group_intervals({a: [{r: run[r] for r in table1} for run in runs] for a, runs in per_run.items()},
+                                categories)  # fmt: skip
+    text += markdown(compared, groups, raw, names, intervals)
     if beyond:
         raw_beyond = group_means({a: {r: {c: beyond[r][a][c][0] for c in CRITERIA} for r in beyond}
                                   for a in per_agent}, categories, normalised=False)  # fmt: skip
-        text += "\n## Rewards outside Table 1, zero-shot\n\n" + markdown(beyond, None, raw_beyond, list(per_agent))
+        beyond_intervals = group_intervals({a: [{r: run[r] for r in beyond} for run in runs]
+                                            for a, runs in per_run.items()}, categories)  # fmt: skip
+        intervals |= beyond_intervals
+        text += "\n## Rewards outside Table 1, zero-shot\n\n" + markdown(beyond, None, raw_beyond, list(per_agent),
+                                                                          beyond_intervals)  # fmt: skip
     (out / "zero_shot.md").write_text(text)
-    return {"table": table, "groups": groups, "raw_groups": raw}
+    return {"table": table, "groups": groups, "raw_groups": raw, "raw_intervals": intervals}
 
 
 def main(argv=None) -> dict:

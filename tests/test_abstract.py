@@ -246,6 +246,7 @@ def test_train_cli_and_zero_shot_table_at_toy_size(tmp_path, monkeypatch):
                 assert np.isfinite([mean, lo, hi]).all() and lo <= mean <= hi and 0.0 <= mean <= 1.0
     text = (out / "zero_shot.md").read_text()
     assert "Rewards outside Table 1" in text and (out / "zero_shot_star.png").stat().st_size > 0
+    assert text.count("95% Student-t interval over the runs") == 2  # Table-1 groups and the shapes beyond
     with pytest.raises(ValueError, match="already holds a zero-shot table"):
         main(flags)
     # A novel-reward table (same format; here this very table) beside the zero-shot agents.
