@@ -118,17 +118,24 @@ def group_intervals(per_run: dict[str, list[dict[str, dict[str, np.ndarray]]]], 
 
 
 def star_plot(groups: dict[str, dict[str, float]], path, title: str = "") -> None:
-    """A radar chart of normalised criteria, one polygon per group (e.g. ``lattice / spatial``), the legend beside
-    it (below, it hid the criteria's labels once there were eight groups)."""
+    """A radar chart of normalised criteria, one polygon per group (``<agent> / <category>``, e.g. ``lattice /
+    spatial``): one colour per agent, one line style per category, the legend beside it (below, it hid the
+    criteria's labels once there were eight groups)."""
     from eval.plots import plt, save
 
+    agents = list(dict.fromkeys(name.split(" / ")[0] for name in groups))
+    cats = list(dict.fromkeys(name.split(" / ")[-1] for name in groups))
+    palette = plt.get_cmap("tab10" if len(agents) <= 10 else "tab20")
+    styles = ["-", "--", ":", "-."]
     angles = np.linspace(0, 2 * np.pi, len(CRITERIA), endpoint=False)
     fig = plt.figure(figsize=(8.5, 5.5))
     ax = fig.add_subplot(111, projection="polar")
     for name, row in groups.items():
         values = np.array([row[c] for c in CRITERIA])
-        ax.plot(np.append(angles, angles[0]), np.append(values, values[0]), label=name)
-        ax.fill(np.append(angles, angles[0]), np.append(values, values[0]), alpha=0.1)
+        colour = palette(agents.index(name.split(" / ")[0]) % palette.N)
+        style = styles[cats.index(name.split(" / ")[-1]) % len(styles)]
+        ax.plot(np.append(angles, angles[0]), np.append(values, values[0]), label=name, color=colour, ls=style)
+        ax.fill(np.append(angles, angles[0]), np.append(values, values[0]), alpha=0.06, color=colour)
     ax.set_xticks(angles)
     ax.set_xticklabels([c.replace("_", " ") for c in CRITERIA], fontsize=8)
     ax.set_ylim(0, 1)
