@@ -295,6 +295,20 @@ def test_state_latents_are_the_goal_spaces_encoding_of_each_observation(train_go
     assert np.isfinite(float(value))
 
 
+def test_presets_turn_the_state_latent_on_and_older_records_read_without_it():
+    """Every preset's networks take the observation's latent; a config recorded before the field existed reads
+    back without it (the networks it was trained with), so an older run is refused by a new one, not mixed."""
+    from learn.records import config_differences, config_record, from_record
+
+    assert all(preset(env, name).network.state_latent for env in ("gridworld", "maze") for name in
+               ("cpu-small", "tiny", "paper", "gpu"))  # fmt: skip
+    record = config_record(dataclasses.replace(TINY, goals="latent_sequence"))
+    del record["network"]["state_latent"]
+    assert from_record(CRLConfig, record).network.state_latent is False
+    assert config_differences(record, dataclasses.replace(TINY, goals="latent_sequence")) == [
+        "network.state_latent"]
+
+
 @pytest.mark.parametrize("env, goals", [("maze", "observational"), ("fetchpush", "latent_sequence")])
 def test_crl_runs_on_image_and_continuous_envs(env, goals):
     """The maze: images through one shared CNN, discrete actions; FetchPush (state): continuous actions with the

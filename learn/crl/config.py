@@ -51,11 +51,12 @@ class NetworkConfig:
     the actor (a goal space's latents are large and offset: unnormalised, the agent barely learns from them)."""
     goal_stats_rate: float = 0.01
     """EMA rate of those statistics (an exact running mean over the first ``1 / rate`` batches)."""
-    state_latent: bool = True
+    state_latent: bool = False
     """Latent goals: ``phi(s, a)`` and the actor also see the goal space's latent of the agent's own observation
     ``s`` (standardised as the goals are), so that the critic compares a state and a goal in one space, as
     observational goals do (a function of what the agent observes, nothing more). Without it, the lattice agent
-    reached far GridWorld goals much less often than the observational one."""
+    reached far GridWorld goals much less often than the observational one. Every preset turns it on; the
+    field's default keeps the behaviour of runs recorded before it existed (the paper's A.3 networks)."""
 
     def __post_init__(self):
         _positive_int("repr_dim", self.repr_dim)
@@ -261,6 +262,13 @@ PRESET_BUDGETS: dict[str, dict[str, float]] = {
 
 
 def preset(env_name: str, name: str = "cpu-small") -> CRLConfig:
+    """The config ``name`` (``PRESET_NAMES``) for env ``env_name`` (:func:`_sized`), with the networks' state latent
+    on (``NetworkConfig.state_latent``)."""
+    config = _sized(env_name, name)
+    return dataclasses.replace(config, network=dataclasses.replace(config.network, state_latent=True))
+
+
+def _sized(env_name: str, name: str) -> CRLConfig:
     """The config ``name`` (``PRESET_NAMES``) for env ``env_name``, sized by what the env is:
 
     - ``cpu-small``: vector observations collect 4 steps per env per update (learning on this CPU is bound by SGD
