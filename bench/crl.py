@@ -73,6 +73,11 @@ def bench_update(config, repeats: int = 3, devices: int = 0, goal_space: str = "
     }
 
 
+def row_name(goals: str, state_latent: bool | None) -> str:
+    """A row's goal mode as printed, naming latent modes timed without the state latent."""
+    return f"{goals} (no state latent)" if state_latent is False else goals
+
+
 def main(argv=None) -> dict:
     """CLI entry point."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -109,7 +114,7 @@ def main(argv=None) -> dict:
                                          network=network)  # fmt: skip
             row = bench_update(config, args.repeats, args.child_devices, args.goal_space)
             rows.append(row)
-            name = goals if state_latent or goals == "observational" else f"{goals} (no state latent)"
+            name = row_name(goals, row["state_latent"])
             print(f"crl {args.env}/{args.preset} {name:<16} devices={row['devices']} batch={batch:<5} "
                   f"envs={row['num_envs']:<4} {row['updates_per_s']:>8.1f} updates/s "
                   f"{row['env_steps_per_s']:>12,.0f} env steps/s", flush=True)
@@ -117,7 +122,7 @@ def main(argv=None) -> dict:
     for r in rows:
         if r["batch_size"] in reference:
             r["ratio_vs_observational"] = r["updates_per_s"] / reference[r["batch_size"]]
-            name = r["goals"] if r["state_latent"] in (None, True) else f"{r['goals']} (no state latent)"
+            name = row_name(r["goals"], r["state_latent"])
             print(f"  {name:<16} batch={r['batch_size']:<5} {r['ratio_vs_observational']:.2f}x observational")
     result = {"env": args.env, "preset": args.preset, "rows": rows, "load_avg_1m": load,
               "load_avg_1m_end": os.getloadavg()[0], "device": str(jax.devices()[0]),

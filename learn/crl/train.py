@@ -113,10 +113,6 @@ class Trainer:
         self.cache_features = goal_space is not None and not self.train_goals
         """A fixed goal space: each reached observation's features are computed once, at insert, and pooled into
         goals at sampling (instead of encoding every batch's goal sequences again)."""
-        self.state_latent = self.nets.state_latent
-        """``phi`` and the actor see the goal space's latent of each observation (``NetworkConfig.state_latent``):
-        computed when acting, and for a batch's observations stored at insert (a fixed space) or encoded again in
-        every update (a jointly trained one)."""
         opt = config.optim
         self.tx_critic = _adam(opt.critic_lr, opt.max_grad_norm)
         self.tx_actor = _adam(opt.actor_lr, opt.max_grad_norm)
@@ -147,7 +143,7 @@ class Trainer:
         feat_dim = 0
         if self.cache_features:
             feat_dim = jax.eval_shape(self.goal_space.features, params0, env_state.obs[:1]).shape[-1]
-        obs_feat_dim = feat_dim if self.state_latent else 0
+        obs_feat_dim = feat_dim if self.nets.state_latent else 0
         buffer = rb.init_buffer(cfg.buffer_capacity, cfg.num_envs, spec.obs_shape, spec.obs_dtype, action_shape,
                                 jnp.int32 if self.discrete else jnp.float32, feat_dim, obs_feat_dim)  # fmt: skip
         return TrainState(
@@ -172,7 +168,7 @@ class Trainer:
 
         def act(env_state, key):
             goal = self.goals.single(state.goal_params, env_state.goal)  # f32[E, G]
-            latent = self.goals.single(state.goal_params, env_state.obs) if self.state_latent else None  # f32[E, G]
+            latent = self.goals.single(state.goal_params, env_state.obs) if self.nets.state_latent else None
             k_pi, k_eps, k_rand = jax.random.split(key, 3)
             action, _ = policy_action(self.nets, state.params, env_state.obs, goal, k_pi, False, latent)
             if cfg.explore_epsilon > 0:
@@ -220,7 +216,7 @@ class Trainer:
         episode = state.episode_id[None] + jnp.cumsum(ended, axis=0) - ended
         feats = self.goal_space.features(state.goal_params, next_obs) if self.cache_features else None  # [T, E, F]
         obs_feats = None
-        if self.cache_features and self.state_latent:
+        if self.cache_features and self.nets.state_latent:
             obs_feats = self.goal_space.features(state.goal_params, obs)  # f32[T, E, F]
         buffer = self.dp.columns(rb.insert(state.buffer, obs, stored, next_obs, episode, ids, feats, obs_feats))
         stats = {"episodes": jnp.sum(done), "successes": jnp.sum(at_goal)}  # episodes ending at their goal
@@ -264,8 +260,9 @@ class Trainer:
 
     def _obs_latents(self, goal_params, batch) -> jax.Array | None:
         """``f32[B, G]``: the goal space's latents of the batch's observations (``None`` where the networks do not
-        take them), from the features stored at insert or, for a jointly trained space, encoded now."""
-        if not self.state_latent:
+        take them: ``NetworkConfig.state_latent``), from the features stored at insert (a fixed space; the acting
+        policy encodes each observation itself) or, for a jointly trained space, encoded now."""
+        if not self.nets.state_latent:
             return None
         if self.cache_features:
             ones = jnp.ones(batch.obs_feat.shape[:1] + (1,), bool)  # bool[B, 1]: single observations
