@@ -10,6 +10,8 @@ the best of ``--repeats`` timed calls. Prints SGD updates/s and env steps/s per 
 ``--goals observational latent_sequence``: each goal mode in the same run (latent modes with a fresh ``--goal-space``,
 fixed unless ``--train-goal-space``); rows gain ``ratio_vs_observational``. ``--without-state-latent`` times each
 latent mode again with ``state_latent`` off (the networks without the observation's own latent; rows say which).
+``--abstract-extra`` times ``latent_abstract`` again with ``abstract_extra`` and ``abstract_head`` (every row
+relabeled concretely and abstractly, two losses per update, a critic embedding each; rows say which).
 
 ``--devices 1 2``: data-parallel (``learn.crl.sharding``) over that many devices, each count in a subprocess
 with ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (on a GPU host: the first N GPUs). Rows gain
@@ -66,6 +68,7 @@ def bench_update(config, repeats: int = 3, devices: int = 0, goal_space: str = "
         "goals": config.goals,
         "train_goal_space": config.train_goal_space if config.goals != "observational" else None,
         "state_latent": config.network.state_latent if config.goals != "observational" else None,
+        "abstract_extra": config.abstract_extra if config.goals == "latent_abstract" else None,
         "batch_size": config.batch_size,
         "num_envs": config.num_envs,
         "updates_per_s": updates / best,
@@ -73,9 +76,11 @@ def bench_update(config, repeats: int = 3, devices: int = 0, goal_space: str = "
     }
 
 
-def row_name(goals: str, state_latent: bool | None) -> str:
-    """A row's goal mode as printed, naming latent modes timed without the state latent."""
-    return f"{goals} (no state latent)" if state_latent is False else goals
+def row_name(goals: str, state_latent: bool | None, abstract_extra: bool | None = None) -> str:
+    """A row's goal mode as printed, naming latent modes timed without the state latent and ``latent_abstract``
+    timed with ``abstract_extra``."""
+    name = f"{goals} (extra)" if abstract_extra else goals
+    return f"{name} (no state latent)" if state_latent is False else name
 
 
 def main(argv=None) -> dict:
@@ -92,6 +97,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--train-goal-space", action="store_true", help="latent modes: train the space jointly")
     parser.add_argument("--without-state-latent", action="store_true",
                         help="latent modes: also time them with state_latent off")
+    parser.add_argument("--abstract-extra", action="store_true",
+                        help="latent_abstract: also time it with abstract_extra and abstract_head (two relabelings "
+                             "per row)")
     parser.add_argument("--devices", type=int, nargs="*", default=None,
                         help="device counts to compare, each in a subprocess with forced host devices (1 added)")
     parser.add_argument("--child-devices", type=int, default=0, help=argparse.SUPPRESS)  # one subprocess's count
@@ -105,16 +113,18 @@ def main(argv=None) -> dict:
     load = os.getloadavg()[0]
     rows = []
     for batch in args.batch_sizes or [base.batch_size]:
-        variants = [(g, True) for g in args.goals]
+        variants = [(g, True, False) for g in args.goals]
+        if args.abstract_extra:
+            variants += [(g, True, True) for g in args.goals if g == "latent_abstract"]
         if args.without_state_latent:
-            variants += [(g, False) for g in args.goals if g != "observational"]
-        for goals, state_latent in variants:
-            network = dataclasses.replace(base.network, state_latent=state_latent)
+            variants += [(g, False, False) for g in args.goals if g != "observational"]
+        for goals, state_latent, extra in variants:
+            network = dataclasses.replace(base.network, state_latent=state_latent, abstract_head=extra)
             config = dataclasses.replace(base, batch_size=batch, goals=goals, train_goal_space=args.train_goal_space,
-                                         network=network)  # fmt: skip
+                                         network=network, abstract_extra=extra)  # fmt: skip
             row = bench_update(config, args.repeats, args.child_devices, args.goal_space)
             rows.append(row)
-            name = row_name(goals, row["state_latent"])
+            name = row_name(goals, row["state_latent"], row["abstract_extra"])
             print(f"crl {args.env}/{args.preset} {name:<16} devices={row['devices']} batch={batch:<5} "
                   f"envs={row['num_envs']:<4} {row['updates_per_s']:>8.1f} updates/s "
                   f"{row['env_steps_per_s']:>12,.0f} env steps/s", flush=True)
@@ -122,7 +132,7 @@ def main(argv=None) -> dict:
     for r in rows:
         if r["batch_size"] in reference:
             r["ratio_vs_observational"] = r["updates_per_s"] / reference[r["batch_size"]]
-            name = row_name(r["goals"], r["state_latent"])
+            name = row_name(r["goals"], r["state_latent"], r.get("abstract_extra"))
             print(f"  {name:<16} batch={r['batch_size']:<5} {r['ratio_vs_observational']:.2f}x observational")
     result = {"env": args.env, "preset": args.preset, "rows": rows, "load_avg_1m": load,
               "load_avg_1m_end": os.getloadavg()[0], "device": str(jax.devices()[0]),

@@ -184,6 +184,52 @@ def test_latent_abstract_trains_with_a_fixed_and_a_joint_lattice(train_goal_spac
     assert 0.0 <= success <= 1.0 and 0.0 <= abstract <= 1.0
 
 
+@pytest.mark.parametrize("seq_fraction,abstract_head", [(0.0, False), (1.0, True)])
+def test_abstract_extra_relabels_each_row_concretely_and_abstractly(seq_fraction, abstract_head):
+    """``abstract_extra``: the first relabeling is ``latent_sequence``'s concrete goal (the pool of the whole
+    future sequence with ``seq_fraction`` 1, the state reached alone with 0), with nothing excluded; the second is
+    the abstract one, with its satisfied negatives; training reports both losses, finite. ``abstract_head``: the
+    second relabeling's critic is the last ``repr_dim`` of ``phi`` and ``psi``."""
+    from learn.crl import buffer as rb
+    from learn.crl.networks import head
+    from learn.crl.train import Trainer
+
+    network = dataclasses.replace(TINY.network, abstract_head=abstract_head)
+    cfg = dataclasses.replace(TINY, goals="latent_abstract", abstract_extra=True, updates_per_chunk=10,
+                              max_seq_len=4, seq_fraction=seq_fraction, train_goal_space=False,
+                              network=network)  # fmt: skip
+    space = ScaledLiDARLattice(dataclasses.replace(SMALL_LATTICE, lattice_dim=TINY_OBS[0]), TINY_OBS)
+    trainer = Trainer(cfg, space)
+    update = trainer.make_update()
+    state = trainer.make_init()(jax.random.key(0))
+    for _ in range(2):
+        state, metrics = update(state)
+    metrics = {k: float(v) for k, v in metrics.items()}
+    assert all(np.isfinite(v) for v in metrics.values()), metrics
+    assert {"critic_infonce", "abstract/critic_infonce", "actor_q", "abstract/actor_q"} <= set(metrics)
+    assert "excluded_negatives" not in metrics and 0.0 < metrics["abstract/excluded_negatives"] < 0.5
+    batch = rb.sample_batch(state.buffer, jax.random.key(3), cfg.batch_size, cfg.episode_length,
+                            cfg.loss.discount, trainer.max_seq, trainer.seq_fraction, features=True)  # fmt: skip
+    assert int(batch.seq_len.max()) > 1  # every row carries its future sequence
+    relabelings, _ = trainer._abstract_goals(state.goal_params, batch, jax.random.key(4))
+    (concrete, none), (abstract, exclude) = relabelings
+    assert none is None and exclude is not None and exclude.shape == (cfg.batch_size, cfg.batch_size)
+    mask = batch.goal_mask if seq_fraction else batch.goal_mask & (jnp.arange(4)[None] == 0)
+    np.testing.assert_allclose(concrete, space.pool({}, batch.goal_feat, mask), rtol=1e-6)
+    assert not np.allclose(concrete, abstract)
+    k = cfg.network.repr_dim
+    psi = trainer.nets.goal.apply(state.params.goal, state.params.goal_stats.normalise(concrete))
+    assert psi.shape == (cfg.batch_size, (2 if abstract_head else 1) * k)
+    np.testing.assert_array_equal(head(trainer.nets, psi, 0), psi[:, :k])
+    if abstract_head:
+        np.testing.assert_array_equal(head(trainer.nets, psi, 1), psi[:, k:])
+    with pytest.raises(ValueError, match="critic head 1 of 1"):
+        head(trainer.nets.replace(sa=trainer.nets.sa.clone(config=TINY.network)), psi, 1)
+    with pytest.raises(ValueError, match="abstract_extra"):
+        dataclasses.replace(TINY, abstract_extra=True)
+    with pytest.raises(ValueError, match="needs abstract_extra"):
+        dataclasses.replace(TINY, goals="latent_abstract", network=network.__class__(abstract_head=True))
+
 
 def test_abstract_targets_leave_the_start_outside_and_hold_their_states():
     import envs

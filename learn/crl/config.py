@@ -57,9 +57,16 @@ class NetworkConfig:
     observational goals do (a function of what the agent observes, nothing more). Without it, the lattice agent
     reached far GridWorld goals much less often than the observational one. Every preset turns it on; the
     field's default keeps the behaviour of runs recorded before it existed (the paper's A.3 networks)."""
+    abstract_head: bool = False
+    """``latent_abstract`` with ``abstract_extra``: ``phi`` and ``psi`` end in a second ``repr_dim`` embedding that
+    the abstract goals' critic uses (their hidden layers shared), so concrete and abstract goals each get a metric
+    of their own. With one L2 embedding, every member of a set goal must lie near the set's ``psi``, which pulls
+    far-apart states together for the concrete goals too (the triangle inequality)."""
 
     def __post_init__(self):
         _positive_int("repr_dim", self.repr_dim)
+        if not isinstance(self.abstract_head, bool):
+            raise ValueError(f"abstract_head must be a bool, got {self.abstract_head!r}")
         for what, widths in (("critic_hidden", self.critic_hidden), ("actor_hidden", self.actor_hidden)):
             if not widths or any(not isinstance(w, int) or w < 1 for w in widths):
                 raise ValueError(f"{what} must be a non-empty tuple of positive ints, got {widths!r}")
@@ -155,6 +162,13 @@ class CRLConfig:
     abstract_others: int = 3
     """``latent_abstract`` with ``batch``, ``both`` or ``nearest`` sets: at most this many other rows' reached
     states join a set (uniform in 1..abstract_others)."""
+    abstract_extra: bool = False
+    """``latent_abstract``: relabel every row twice instead of making a fraction of the rows abstract in place of
+    concrete: once with ``latent_sequence``'s concrete goal (a ``seq_fraction`` of the rows the join of the next
+    future states, the rest the state reached) and once with an abstract goal (``abstract_fraction`` of the
+    rows; the rest the state reached). The critic's and the actor's losses are the sums of the two relabelings'
+    losses over the same transitions, so the concrete goals get all of ``latent_sequence``'s data; the goal and
+    actor work per update doubles."""
     mask_satisfied: bool = True
     """``latent_abstract``: leave out of the InfoNCE denominators every in-batch negative ``(i, j)`` whose reached
     state satisfies goal ``j`` (``E(g_reached_i, g_j) >= satisfied_energy``): it is a positive, not a negative."""
@@ -216,6 +230,14 @@ class CRLConfig:
             raise ValueError(f"abstract_fraction must be in [0, 1], got {self.abstract_fraction!r}")
         _choice("abstract_sets", self.abstract_sets, ABSTRACT_SETS)
         _positive_int("abstract_others", self.abstract_others)
+        if not isinstance(self.abstract_extra, bool):
+            raise ValueError(f"abstract_extra must be a bool, got {self.abstract_extra!r}")
+        if self.abstract_extra and self.goals != "latent_abstract":
+            raise ValueError(f'abstract_extra relabels with abstract goals: it needs goals="latent_abstract", '
+                             f"got {self.goals!r}")
+        if self.network.abstract_head and not self.abstract_extra:
+            raise ValueError("abstract_head is the critic of abstract_extra's second relabeling: it needs "
+                             "abstract_extra")
         if not isinstance(self.mask_satisfied, bool):
             raise ValueError(f"mask_satisfied must be a bool, got {self.mask_satisfied!r}")
         if not 0.0 < self.satisfied_energy <= 1.0:

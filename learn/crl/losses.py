@@ -20,6 +20,7 @@ from learn.crl.networks import (
     action_features,
     energy,
     goal_features,
+    head,
     pairwise_energy,
     state_features,
     tanh_gaussian_sample,
@@ -59,20 +60,22 @@ def infonce(logits: jax.Array, contrastive: str, exclude: jax.Array | None = Non
 
 
 def critic_loss(nets: Nets, critic, params: CRLParams, obs, action, goal, loss: LossConfig,
-                exclude: jax.Array | None = None, obs_latent: jax.Array | None = None):  # fmt: skip
+                exclude: jax.Array | None = None, obs_latent: jax.Array | None = None,
+                critic_head: int = 0):  # fmt: skip
     """InfoNCE over the batch (row ``i``'s positive is goal ``i``; :func:`infonce`) plus ``penalty * lse^2``.
 
     ``critic = (encoder, sa, goal)`` parameters (differentiated; the shared features train through this loss
     only); ``params`` gives the rest (goal statistics). ``obs: f32[B, *obs]``, ``action: int32[B] | f32[B, A]``
     (the stored action), ``goal: f32[B, *goal]``; ``exclude: bool[B, B]``: in-batch pairs that are not negatives
     (``learn.crl.abstract.satisfied_negatives``), left out of the denominators, the accuracy and ``logits_neg``;
-    ``obs_latent: f32[B, G]``: the goal space's latent of ``obs`` (networks with ``state_latent``).
+    ``obs_latent: f32[B, G]``: the goal space's latent of ``obs`` (networks with ``state_latent``);
+    ``critic_head``: the embedding of ``phi`` and ``psi`` compared (1: abstract goals' with ``abstract_head``).
     Returns the scalar loss and metrics.
     """
     encoder, sa, goal_net = critic
     feat = state_features(nets, params, encoder, obs, obs_latent)  # f32[B, F (+ G)]
-    phi = nets.sa.apply(sa, feat, action_features(nets.actions, action))  # f32[B, K]
-    psi = nets.goal.apply(goal_net, goal_features(nets, params, goal, encoder))  # f32[B, K]
+    phi = head(nets, nets.sa.apply(sa, feat, action_features(nets.actions, action)), critic_head)  # f32[B, K]
+    psi = head(nets, nets.goal.apply(goal_net, goal_features(nets, params, goal, encoder)), critic_head)  # [B, K]
     logits = pairwise_energy(phi, psi, nets.energy)  # f32[B, B]
     value, lse = infonce(logits, loss.contrastive, exclude)
     penalty = loss.logsumexp_penalty * jnp.mean(lse**2)
@@ -97,23 +100,25 @@ def kl_to_uniform(logits: jax.Array) -> jax.Array:
     return jnp.sum(jnp.exp(logp) * logp, axis=-1) + jnp.log(logits.shape[-1])
 
 
-def q_all_actions(nets: Nets, params: CRLParams, feat: jax.Array, goal_feat: jax.Array) -> jax.Array:
+def q_all_actions(nets: Nets, params: CRLParams, feat: jax.Array, goal_feat: jax.Array,
+                  critic_head: int = 0) -> jax.Array:  # fmt: skip
     """``f32[B, n]`` critic logits ``Q(s, a, g)`` of every discrete action, from observation features
-    ``f32[B, F]`` and goal features ``f32[B, G]`` (so the CNN runs once per observation, not once per action)."""
+    ``f32[B, F]`` and goal features ``f32[B, G]`` (so the CNN runs once per observation, not once per action),
+    by the critic's embedding ``critic_head``."""
     n = nets.actions.n
     onehots = jnp.eye(n, dtype=jnp.float32)  # f32[n, n]
     feat_n = jnp.broadcast_to(feat[:, None], (feat.shape[0], n, feat.shape[-1]))  # f32[B, n, F]
     acts = jnp.broadcast_to(onehots[None], (feat.shape[0], n, n))  # f32[B, n, n]
-    phi = nets.sa.apply(params.sa, feat_n, acts)  # f32[B, n, K]
-    psi = nets.goal.apply(params.goal, goal_feat)  # f32[B, K]
+    phi = head(nets, nets.sa.apply(params.sa, feat_n, acts), critic_head)  # f32[B, n, K]
+    psi = head(nets, nets.goal.apply(params.goal, goal_feat), critic_head)  # f32[B, K]
     return energy(phi, psi[:, None, :], nets.energy)
 
 
 def actor_loss(nets: Nets, actor_params, params: CRLParams, obs, goal, key, loss: LossConfig,
-               obs_latent: jax.Array | None = None):  # fmt: skip
+               obs_latent: jax.Array | None = None, critic_head: int = 0):  # fmt: skip
     """Actor objective for ``obs: f32[B, *obs]``, ``goal: f32[B, *goal]`` (``obs_latent: f32[B, G]``: the goal
-    space's latent of ``obs``, for networks with ``state_latent``); the critic and the shared features in
-    ``params`` are held fixed.
+    space's latent of ``obs``, for networks with ``state_latent``) against the critic's embedding
+    ``critic_head``; the critic and the shared features in ``params`` are held fixed.
 
     Returns the scalar loss and metrics (including ``log_prob: f32[B]`` of sampled actions for the temperature).
     """
@@ -123,7 +128,7 @@ def actor_loss(nets: Nets, actor_params, params: CRLParams, obs, goal, key, loss
     if isinstance(nets.actions, DiscreteActions):
         logits = nets.actor.apply(actor_params, feat, goal_feat)  # f32[B, n]
         probs = jax.nn.softmax(logits, axis=-1)
-        q = q_all_actions(nets, critic, feat, goal_feat)  # f32[B, n]
+        q = q_all_actions(nets, critic, feat, goal_feat, critic_head)  # f32[B, n]
         kl = kl_to_uniform(logits)  # f32[B]
         value = jnp.sum(probs * q, axis=-1)  # f32[B]
         total = -jnp.mean(value) + loss.kl_coef * jnp.mean(jnp.maximum(kl, loss.free_bits))
@@ -132,8 +137,8 @@ def actor_loss(nets: Nets, actor_params, params: CRLParams, obs, goal, key, loss
                        "log_prob": -entropy}
     mean, log_std = nets.actor.apply(actor_params, feat, goal_feat)  # f32[B, A] each
     action, logp = tanh_gaussian_sample(key, mean, log_std)  # f32[B, A], f32[B]
-    phi = nets.sa.apply(critic.sa, feat, action)
-    psi = nets.goal.apply(critic.goal, goal_feat)
+    phi = head(nets, nets.sa.apply(critic.sa, feat, action), critic_head)
+    psi = head(nets, nets.goal.apply(critic.goal, goal_feat), critic_head)
     q = energy(phi, psi, nets.energy)  # f32[B]
     alpha = jnp.exp(critic.log_alpha)
     total = jnp.mean(alpha * logp - q)

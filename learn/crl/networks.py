@@ -37,26 +37,43 @@ class ObsFeatures(nn.Module):
         return obs.astype(jnp.float32)
 
 
+def critic_heads(config: NetworkConfig) -> int:
+    """Embeddings ``phi`` and ``psi`` end in: 2 with ``abstract_head`` (concrete, abstract), else 1."""
+    return 2 if config.abstract_head else 1
+
+
 class StateActionEncoder(nn.Module):
     """``phi(s, a)``: observation features ``f32[..., F]``, action (one-hot or vector) ``f32[..., A]`` ->
-    ``f32[..., K]``."""
+    ``f32[..., H * K]`` (``H``: :func:`critic_heads`; :func:`head` picks one)."""
 
     config: NetworkConfig
 
     @nn.compact
     def __call__(self, features: jax.Array, action: jax.Array) -> jax.Array:
         x = jnp.concatenate([features, action.astype(jnp.float32)], axis=-1)
-        return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim,))(x)
+        return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim * critic_heads(self.config),))(x)
 
 
 class GoalEncoder(nn.Module):
-    """``psi(g)``: goal features ``f32[..., G]`` (latent goals, or observation features) -> ``f32[..., K]``."""
+    """``psi(g)``: goal features ``f32[..., G]`` (latent goals, or observation features) -> ``f32[..., H * K]``."""
 
     config: NetworkConfig
 
     @nn.compact
     def __call__(self, goal: jax.Array) -> jax.Array:
-        return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim,))(goal)
+        return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim * critic_heads(self.config),))(goal)
+
+
+def head(nets: Nets, x: jax.Array, index: int) -> jax.Array:
+    """Embedding ``index`` (0: concrete goals, 1: abstract, with ``abstract_head``) ``f32[..., K]`` of ``phi`` or
+    ``psi`` output ``x: f32[..., H * K]``."""
+    heads = critic_heads(nets.sa.config)
+    if not 0 <= index < heads:
+        raise ValueError(f"critic head {index} of {heads} (abstract_head: {nets.sa.config.abstract_head})")
+    if heads == 1:
+        return x
+    k = nets.sa.config.repr_dim
+    return x[..., index * k : (index + 1) * k]
 
 
 class Actor(nn.Module):

@@ -11,7 +11,8 @@ one ``lax.scan`` and a Python loop over one jitted step). Goals:
   encoding of a single observation (the env's ``goal``, or a future observation) or, for a fraction of the
   relabeled goals in ``latent_sequence`` mode, of a future sequence of random length within the episode; in
   ``latent_abstract`` mode, the space's join of a set holding the future state reached and other states, with
-  the in-batch negatives that satisfy a row's goal left out of the InfoNCE (``learn/crl/abstract.py``). The goal
+  the in-batch negatives that satisfy a row's goal left out of the InfoNCE (``learn/crl/abstract.py``), or with
+  ``abstract_extra`` every row relabeled twice, concretely and abstractly, the losses summed. The goal
   space trains jointly in the same update on its own ``loss`` (own Adam), with observation ids from
   ``config.labels`` stored in the buffer; CRL gradients do not flow into it.
 
@@ -104,11 +105,12 @@ class Trainer:
         self.nets, self.goals = make_static(config, self.spec.actions, self.spec.obs_shape, goal_space)
         self.discrete = isinstance(self.spec.actions, DiscreteActions)
         self.abstract = config.goals == "latent_abstract"
-        trajectory_sets = self.abstract and config.abstract_sets != "batch"
-        self.max_seq = config.max_seq_len if config.goals == "latent_sequence" or trajectory_sets else 1
-        self.seq_fraction = config.seq_fraction if config.goals == "latent_sequence" else float(trajectory_sets)
-        """``latent_abstract``: every row gets a future sequence; only abstract rows' sets use more than its first
-        state (``learn.crl.abstract.abstract_sets``)."""
+        sequences = self.abstract and (config.abstract_sets != "batch" or config.abstract_extra)
+        self.max_seq = config.max_seq_len if config.goals == "latent_sequence" or sequences else 1
+        self.seq_fraction = config.seq_fraction if config.goals == "latent_sequence" else float(sequences)
+        """``latent_abstract``: every row gets a future sequence; only abstract rows' sets (and, with
+        ``abstract_extra``, the ``seq_fraction`` of concrete goals that are sequences) use more than its first
+        state (``learn.crl.abstract.abstract_sets``, :meth:`_abstract_goals`)."""
         self.train_goals = goal_space is not None and config.train_goal_space and goal_space.trainable
         self.cache_features = goal_space is not None and not self.train_goals
         """A fixed goal space: each reached observation's features are computed once, at insert, and pooled into
@@ -231,23 +233,25 @@ class Trainer:
                                              cfg.loss.discount, self.max_seq, self.seq_fraction,
                                              features=self.cache_features))  # fmt: skip
         params = state.params
-        exclude = None
         if self.abstract:
-            goal, exclude, abstract_metrics = self._abstract_goals(state.goal_params, batch, k_abstract)
+            relabelings, abstract_metrics = self._abstract_goals(state.goal_params, batch, k_abstract)
         elif self.cache_features:
-            goal = self.goal_space.pool(state.goal_params, batch.goal_feat, batch.goal_mask)
+            relabelings = [(self.goal_space.pool(state.goal_params, batch.goal_feat, batch.goal_mask), None)]
         else:
-            goal = self.goals.sequence(state.goal_params, batch.goal_obs, batch.goal_mask)
-        goal = jax.lax.stop_gradient(goal)
+            relabelings = [(self.goals.sequence(state.goal_params, batch.goal_obs, batch.goal_mask), None)]
+        relabelings = [(jax.lax.stop_gradient(goal), exclude) for goal, exclude in relabelings]
+        goals = [goal for goal, _ in relabelings]
         obs_latent = self._obs_latents(state.goal_params, batch)
-        if self.nets.goal_norm:  # the statistics first, so that this batch is standardised by them as well
-            params = params.replace(goal_stats=params.goal_stats.update(goal, cfg.network.goal_stats_rate))
+        # The statistics first, so that this batch is standardised by them as well; with two relabelings
+        # (``abstract_extra``), the concrete one's: abstract joins would shift every goal's standardisation.
+        if self.nets.goal_norm:
+            params = params.replace(goal_stats=params.goal_stats.update(goals[0], cfg.network.goal_stats_rate))
         # The actor and the temperature see the critic of before this step's critic update.
-        critic, opt_critic, metrics = self._critic(params, state.opt_critic, batch, goal, exclude, obs_latent)
+        critic, opt_critic, metrics = self._critic(params, state.opt_critic, batch, relabelings, obs_latent)
         if self.abstract:
             metrics |= abstract_metrics
         actor, opt_actor, opt_alpha, actor_metrics = self._actor(params, state.opt_actor, state.opt_alpha, batch,
-                                                                 goal, k_actor, obs_latent)  # fmt: skip
+                                                                 goals, k_actor, obs_latent)  # fmt: skip
         params = critic.replace(actor=actor.actor, log_alpha=actor.log_alpha)
         metrics |= actor_metrics
         goal_params, opt_goal = state.goal_params, state.opt_goal
@@ -272,25 +276,52 @@ class Trainer:
         return jax.lax.stop_gradient(latent)
 
     def _abstract_goals(self, goal_params, batch, key):
-        """``latent_abstract``: each row's goal ``f32[B, G]`` (a join for a fraction of the rows), the in-batch
-        pairs to leave out of the InfoNCE (``bool[B, B]``, or ``None`` without ``mask_satisfied``) and metrics."""
+        """``latent_abstract``: the batch's relabelings, each a goal per row ``f32[B, G]`` and the in-batch pairs to
+        leave out of its InfoNCE (``bool[B, B]``, or ``None``), and metrics.
+
+        One relabeling (a join for a fraction of the rows; the pairs whose reached state satisfies the column's
+        goal left out, without ``mask_satisfied`` none), or with ``abstract_extra`` two: first the concrete goals of
+        ``latent_sequence`` (a ``seq_fraction`` of the rows pool their future sequence, the rest the state reached;
+        nothing left out), then the abstract ones."""
         cfg, space = self.config, self.goal_space
+        k_abstract, k_concrete = jax.random.split(key) if cfg.abstract_extra else (key, None)
         feats = batch.goal_feat if self.cache_features else space.features(goal_params, batch.goal_obs)  # [B, S, F]
         singles = ab.single_goals(space, goal_params, feats)  # f32[B, S, G]
-        goal, abstract = ab.abstract_goals(space, goal_params, singles, batch.goal_mask, key, cfg.abstract_fraction,
-                                           cfg.abstract_sets, cfg.abstract_others)  # fmt: skip
+        goal, abstract = ab.abstract_goals(space, goal_params, singles, batch.goal_mask, k_abstract,
+                                           cfg.abstract_fraction, cfg.abstract_sets, cfg.abstract_others)  # fmt: skip
         goal = jax.lax.stop_gradient(goal)
         metrics = {"abstract_fraction": jnp.mean(abstract.astype(jnp.float32))}
-        if not cfg.mask_satisfied:
-            return goal, None, metrics
-        reached = jax.lax.stop_gradient(singles[:, 0])  # f32[B, G]: each row's future state reached
-        exclude = ab.satisfied_negatives(space, goal_params, reached, goal, cfg.satisfied_energy)  # bool[B, B]
-        return goal, exclude, metrics
+        exclude = None
+        if cfg.mask_satisfied:
+            reached = jax.lax.stop_gradient(singles[:, 0])  # f32[B, G]: each row's future state reached
+            exclude = ab.satisfied_negatives(space, goal_params, reached, goal, cfg.satisfied_energy)  # bool[B, B]
+        if not cfg.abstract_extra:
+            return [(goal, exclude)], metrics
+        b, s = batch.goal_mask.shape
+        sequence = jax.random.uniform(k_concrete, (b,)) < cfg.seq_fraction  # bool[B]
+        first = jnp.arange(s)[None, :] == 0  # bool[1, S]
+        concrete_mask = batch.goal_mask & (first | sequence[:, None])  # bool[B, S]
+        concrete = space.pool(goal_params, feats, concrete_mask)  # f32[B, G]
+        return [(concrete, None), (goal, exclude)], metrics
 
-    def _critic(self, params: CRLParams, opt_state, batch, goal, exclude=None, obs_latent=None):
+    def _head(self, relabeling: int) -> int:
+        """The critic embedding relabeling ``relabeling`` is scored by: its own with ``abstract_head`` (0: concrete,
+        1: abstract), else the one embedding."""
+        return relabeling if self.config.network.abstract_head else 0
+
+    def _critic(self, params: CRLParams, opt_state, batch, relabelings, obs_latent=None):
+        """One step of the critic on the sum of the InfoNCE losses of ``relabelings`` (``[(goal f32[B, G], exclude
+        bool[B, B] | None), ...]``: the batch's transitions with each set of goals; the first's metrics unprefixed,
+        a second's as ``abstract/...``)."""
+
         def loss(critic):
-            return critic_loss(self.nets, critic, params, batch.obs, batch.action, goal, self.config.loss,
-                               exclude, obs_latent)  # fmt: skip
+            total, metrics = 0.0, {}
+            for i, (goal, exclude) in enumerate(relabelings):
+                value, m = critic_loss(self.nets, critic, params, batch.obs, batch.action, goal, self.config.loss,
+                                       exclude, obs_latent, self._head(i))  # fmt: skip
+                total = total + value
+                metrics |= m if i == 0 else {f"abstract/{k}": v for k, v in m.items()}
+            return total, metrics
 
         critic = (params.encoder, params.sa, params.goal)
         (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(critic)
@@ -298,17 +329,26 @@ class Trainer:
         encoder, sa, goal_net = optax.apply_updates(critic, updates)
         return params.replace(encoder=encoder, sa=sa, goal=goal_net), opt_state, {"critic_loss": value, **metrics}
 
-    def _actor(self, params: CRLParams, opt_actor, opt_alpha, batch, goal, key, obs_latent=None):
-        """The actor (and, for continuous actions, the temperature), against the critic in ``params``. A fraction
-        ``actor_random_goals`` of rows sees another row's goal (far goals, as at evaluation)."""
+    def _actor(self, params: CRLParams, opt_actor, opt_alpha, batch, goals, key, obs_latent=None):
+        """The actor (and, for continuous actions, the temperature), against the critic in ``params``, on the sum of
+        its losses over ``goals`` (``[f32[B, *goal], ...]``, one per relabeling; the first's metrics unprefixed).
+        A fraction ``actor_random_goals`` of rows sees another row's goal (far goals, as at evaluation)."""
         cfg = self.config
         key, k_mix = jax.random.split(key)
         use_other = jax.random.uniform(k_mix, (cfg.batch_size,)) < cfg.loss.actor_random_goals  # bool[B]
-        use_other = use_other.reshape(use_other.shape + (1,) * (goal.ndim - 1))
-        actor_goal = jnp.where(use_other, jnp.roll(goal, 1, axis=0), goal)  # f32[B, *goal]
+        use_other = use_other.reshape(use_other.shape + (1,) * (goals[0].ndim - 1))
+        actor_goals = [jnp.where(use_other, jnp.roll(goal, 1, axis=0), goal) for goal in goals]  # f32[B, *goal]
 
         def loss(actor):
-            return actor_loss(self.nets, actor, params, batch.obs, actor_goal, key, cfg.loss, obs_latent)
+            total, metrics, log_probs = 0.0, {}, []
+            for i, goal in enumerate(actor_goals):
+                k_sample = key if i == 0 else jax.random.fold_in(key, i)
+                value, m = actor_loss(self.nets, actor, params, batch.obs, goal, k_sample, cfg.loss, obs_latent,
+                                      self._head(i))  # fmt: skip
+                total = total + value
+                log_probs.append(m.pop("log_prob"))
+                metrics |= m if i == 0 else {f"abstract/{k}": v for k, v in m.items()}
+            return total, metrics | {"log_prob": jnp.concatenate(log_probs)}
 
         (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params.actor)
         updates, opt_actor = self.tx_actor.update(grads, opt_actor, params.actor)
