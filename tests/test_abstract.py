@@ -17,7 +17,7 @@ from learn.crl import abstract as ab
 from learn.crl.losses import critic_loss, infonce
 from learn.crl.networks import init_params, make_nets
 from learn.crl.train import make_abstract_evaluate, make_evaluate
-from learn.goals import LatticeConfig, LatticeGoalSpace, make_goal_space
+from learn.goals import LatticeConfig, LatticeGoalSpace, make_goal_config, make_goal_space
 
 TINY = preset("gridworld", "tiny")
 TINY_OBS = (32,)  # GridWorld's LiDAR rays
@@ -229,6 +229,22 @@ def test_abstract_extra_relabels_each_row_concretely_and_abstractly(seq_fraction
         dataclasses.replace(TINY, abstract_extra=True)
     with pytest.raises(ValueError, match="needs abstract_extra"):
         dataclasses.replace(TINY, goals="latent_abstract", network=network.__class__(abstract_head=True))
+
+
+def test_abstract_extra_with_the_paper_space_keeps_its_abstract_critic_in_range():
+    """The paper space's gradient join gives codes no single observation has; standardised by statistics of the
+    concrete goals alone they were scaled by 1e3 (abstract InfoNCE 230 at batch 64, chance 4.2). The statistics
+    cover both relabelings, so the abstract critic starts near chance like the concrete one."""
+    network = dataclasses.replace(TINY.network, abstract_head=True)
+    cfg = dataclasses.replace(TINY, goals="latent_abstract", abstract_extra=True, abstract_fraction=1.0,
+                              updates_per_chunk=5, max_seq_len=4, network=network)  # fmt: skip
+    init, update = make_train(cfg, make_goal_space(make_goal_config("paper"), TINY_OBS))
+    state = init(jax.random.key(0))
+    for _ in range(2):
+        state, metrics = update(state)
+    chance = np.log(cfg.batch_size)
+    for name in ("critic_infonce", "abstract/critic_infonce"):
+        assert 0.5 * chance < float(metrics[name]) < 2.0 * chance, (name, float(metrics[name]))
 
 
 def test_abstract_targets_leave_the_start_outside_and_hold_their_states():

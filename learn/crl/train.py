@@ -243,9 +243,11 @@ class Trainer:
         goals = [goal for goal, _ in relabelings]
         obs_latent = self._obs_latents(state.goal_params, batch)
         # The statistics first, so that this batch is standardised by them as well; with two relabelings
-        # (``abstract_extra``), the concrete one's: abstract joins would shift every goal's standardisation.
+        # (``abstract_extra``), over both: a join may lie where no single goal does (the paper space's abstract
+        # codes), and statistics of the concrete goals alone would scale it by up to 1e3.
         if self.nets.goal_norm:
-            params = params.replace(goal_stats=params.goal_stats.update(goals[0], cfg.network.goal_stats_rate))
+            every_goal = jnp.concatenate(goals) if len(goals) > 1 else goals[0]  # f32[R * B, G]
+            params = params.replace(goal_stats=params.goal_stats.update(every_goal, cfg.network.goal_stats_rate))
         # The actor and the temperature see the critic of before this step's critic update.
         critic, opt_critic, metrics = self._critic(params, state.opt_critic, batch, relabelings, obs_latent)
         if self.abstract:
