@@ -246,7 +246,7 @@ class Trainer:
         # (``abstract_extra``), over both: a join may lie where no single goal does (the paper space's abstract
         # codes), and statistics of the concrete goals alone would scale it by up to 1e3.
         if self.nets.goal_norm:
-            every_goal = jnp.concatenate(goals) if len(goals) > 1 else goals[0]  # f32[R * B, G]
+            every_goal = jnp.concatenate(goals)  # f32[R * B, G]
             params = params.replace(goal_stats=params.goal_stats.update(every_goal, cfg.network.goal_stats_rate))
         # The actor and the temperature see the critic of before this step's critic update.
         critic, opt_critic, metrics = self._critic(params, state.opt_critic, batch, relabelings, obs_latent)
@@ -322,7 +322,7 @@ class Trainer:
                 value, m = critic_loss(self.nets, critic, params, batch.obs, batch.action, goal, self.config.loss,
                                        exclude, obs_latent, self._head(i))  # fmt: skip
                 total = total + value
-                metrics |= m if i == 0 else {f"abstract/{k}": v for k, v in m.items()}
+                metrics |= _relabeling_metrics(m, i)
             return total, metrics
 
         critic = (params.encoder, params.sa, params.goal)
@@ -349,7 +349,7 @@ class Trainer:
                                       self._head(i))  # fmt: skip
                 total = total + value
                 log_probs.append(m.pop("log_prob"))
-                metrics |= m if i == 0 else {f"abstract/{k}": v for k, v in m.items()}
+                metrics |= _relabeling_metrics(m, i)
             return total, metrics | {"log_prob": jnp.concatenate(log_probs)}
 
         (value, metrics), grads = jax.value_and_grad(loss, has_aux=True)(params.actor)
@@ -445,6 +445,11 @@ class Trainer:
         """The agent of a train state (``deterministic``: act by the policy's mode; default: the config's)."""
         det = self.config.eval_deterministic if deterministic is None else deterministic
         return Agent(state.params, state.goal_params, self.nets, self.goals, det)
+
+
+def _relabeling_metrics(metrics: dict, relabeling: int) -> dict:
+    """A relabeling's loss metrics as logged: the first's (concrete) as they are, a second's as ``abstract/...``."""
+    return metrics if relabeling == 0 else {f"abstract/{k}": v for k, v in metrics.items()}
 
 
 def make_train(config: CRLConfig, goal_space: GoalSpace | None = None, goal_params=None,
