@@ -1,6 +1,6 @@
 """One goal space's learning curve, with reward encoding at every point: ``python -m eval.goal_curve
 [--env gridworld] [--goal-space paper] [--updates 6400] [--every 800] [--out runs/goal_curve/<env>_<space>]
-[--resume]``.
+[--resume] [-- TRAIN FLAGS]``.
 
 Trains the space on an env's diverse data (``learn.goals.train``'s default data for the env, content labels, the
 env config of ``eval.paper``'s runs: GridWorld's long-range LiDAR, FetchPush's workspace camera) and at every
@@ -9,7 +9,9 @@ reward-encoding AUC (every reward encoded from diverse states by the paper's gen
 join, scored on held-out states; category means) in ``curve.json``, drawn in ``curve.png``. The defaults take
 the paper's space through its whole warm-up (50,000 env steps at 16 per update: 3,125 updates) and more than as
 long again (6,400 updates, a point every 800). The run checkpoints as it goes: ``--resume`` continues a killed
-one (the curve keeps its points).
+one (the curve keeps its points). Flags after ``--`` set any other field of the goal-model training as
+``learn.goals.train`` takes them (``-- --trajectories-per-update 16 --goal-space.lattice-dim 512``); the curve's own
+flags keep theirs.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import dataclasses
 from pathlib import Path
 
 import jax
+import tyro
 
 import envs
 from eval.goal_eval import category_means, reward_encoding, write_json
@@ -27,7 +30,7 @@ from eval.plots import plt, save
 from learn.cli import check_writable, run_cli
 from learn.goals import RewardEncodingConfig, make_goal_config
 from learn.goals.labels import LABELS
-from learn.goals.train import default_config, train
+from learn.goals.train import TrainConfig, default_config, train
 from learn.records import read_record
 
 
@@ -66,6 +69,34 @@ def plot_curve(curve: list[dict], path: Path, title: str, warmup_updates: int | 
     save(fig, path)
 
 
+CURVE_FLAGS = ("--env", "--goal-space", "--labels", "--updates", "--chunk", "--eval-every", "--ckpt-every", "--seed",
+               "--out", "--progress", "--no-progress")
+"""Training flags the curve sets itself (``--env.<field>`` and ``--goal-space.<field>`` stay free)."""
+
+
+def check_train_flags(flags: list[str]) -> None:
+    """``ValueError`` for a training flag after ``--`` that the curve sets itself (it would be overwritten)."""
+    for flag in flags:
+        name = flag.split("=", 1)[0].replace("_", "-")
+        if name in CURVE_FLAGS:
+            raise ValueError(f"{flag} after --: the curve sets it itself; use the curve's own flag "
+                             f"(--env, --goal-space, --labels, --updates, --every, --seed, --out) before --")
+
+
+def curve_config(env_name: str, goal_space: str, labels: str, updates: int, every: int, seed: int, out: Path,
+                 train_flags: list[str] = ()) -> TrainConfig:  # fmt: skip
+    """The training of a curve: ``learn.goals.train``'s default for the env and the space, on ``eval.paper``'s env
+    config, with ``train_flags`` (``learn.goals.train``'s flags, bar :data:`CURVE_FLAGS`) and the curve's budget."""
+    env_config = envs.make_config(env_name, **PAPER_ENV_FIELDS.get(env_name, {}))
+    base = dataclasses.replace(default_config(env_name, goal_space), env=env_config,
+                               goal_space=make_goal_config(goal_space))  # fmt: skip
+    if train_flags:
+        check_train_flags(list(train_flags))
+        base = tyro.cli(TrainConfig, default=base, args=list(train_flags), prog="python -m eval.goal_curve ... --")
+    return dataclasses.replace(base, labels=labels, updates=updates, chunk=min(base.chunk, every), eval_every=every,
+                               ckpt_every=every, seed=seed, out=out)  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m eval.goal_curve", description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", choices=sorted(envs.CONFIGS), default=envs.DEFAULT_ENV)
@@ -78,6 +109,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="default: runs/goal_curve/<env>_<goal space>")
     parser.add_argument("--resume", action="store_true", help="continue a killed run in --out")
+    parser.add_argument("train_flags", nargs="*", metavar="-- TRAIN FLAGS",
+                        help="after --: other fields of the training, as python -m learn.goals.train takes them")
     args = parser.parse_args(argv)
 
     def work():
@@ -85,13 +118,9 @@ def main(argv: list[str] | None = None) -> None:
             raise ValueError(f"--updates ({args.updates}) must be a positive multiple of --every ({args.every})")
         out = args.out or Path("runs/goal_curve") / f"{args.env}_{args.goal_space}"
         check_writable(out)
-        env_config = envs.make_config(args.env, **PAPER_ENV_FIELDS.get(args.env, {}))
-        base = default_config(args.env, args.goal_space)
-        config = dataclasses.replace(base, env=env_config, goal_space=make_goal_config(args.goal_space),
-                                     labels=args.labels, updates=args.updates, chunk=min(base.chunk, args.every),
-                                     eval_every=args.every, ckpt_every=args.every, seed=args.seed,
-                                     out=out / "goal_model")  # fmt: skip
-        env = envs.make(env_config, num_envs=1)
+        config = curve_config(args.env, args.goal_space, args.labels, args.updates, args.every, args.seed,
+                              out / "goal_model", args.train_flags)  # fmt: skip
+        env = envs.make(config.env, num_envs=1)
         path = out / "curve.json"
         points = {p["update"]: p for p in read_record(path)["points"]} if args.resume and path.exists() else {}
         warmup = getattr(config.goal_space, "warmup_env_steps", 0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -15,9 +16,10 @@ import envs
 from envs import diverse
 from envs.diverse import collect
 from envs.maze_raster import MazeConfig
-from learn.goals import LatticeConfig, PairConfig
+from eval.goal_curve import curve_config
+from learn.goals import LatticeConfig, PairConfig, make_goal_space
 from learn.goals.diagnostics import heldout_pair_metrics, run_diagnostics
-from learn.goals.train import TrainConfig, default_config, make_data, make_env, parse, train
+from learn.goals.train import TrainConfig, default_config, make_data, make_env, make_update, parse, shift_images, train
 
 TINY_MAZE = MazeConfig(image_size=40)
 """The default 9x9 maze (four rooms) at 40x40 pixels: the smallest size the Nature CNN takes is 36."""
@@ -143,3 +145,49 @@ def test_maze_diagnostics_and_outputs(maze_run):
     bare = run_diagnostics(space, params, None, held_obs, held_ids, held_state, jax.random.key(2))
     assert bare["num_ids"] == len(np.unique(np.asarray(held_ids))) and "bag_auc" not in bare
     assert 0 < bare["distinct_single_codes"] <= bare["num_ids"]
+
+
+# ------------------------------------------------------------------------------------------- augmentation
+def test_shift_images_crops_each_image_at_its_own_offset():
+    images = jax.random.randint(jax.random.key(0), (2, 3, 8, 8, 3), 0, 256).astype(jnp.uint8)  # u8[B, L, H, W, C]
+    shifted = np.asarray(shift_images(jax.random.key(1), images, 2))
+    assert shifted.shape == images.shape and shifted.dtype == np.uint8
+    padded = np.pad(np.asarray(images), ((0, 0), (0, 0), (2, 2), (2, 2), (0, 0)), mode="edge")
+    offsets = set()
+    for b in range(2):
+        for t in range(3):
+            found = [(i, j) for i in range(5) for j in range(5)
+                     if np.array_equal(padded[b, t, i : i + 8, j : j + 8], shifted[b, t])]  # fmt: skip
+            assert found, f"image {b, t} is no shift of its original"
+            offsets.add(found[0])
+    assert len(offsets) > 1, "every image got the same offset"
+    # the update shifts what it trains on: the same draws give another loss
+    obs = jax.random.randint(jax.random.key(2), (4, 8, 40, 40, 3), 0, 256).astype(jnp.uint8)
+    ids = jnp.arange(32, dtype=jnp.int32).reshape(4, 8)
+    space = make_goal_space(SMALL_GOAL, (40, 40, 3))
+    losses = []
+    for shift in (0, 4):
+        config = TrainConfig(env=TINY_MAZE, goal_space=SMALL_GOAL, num_trajectories=4, trajectory_length=8,
+                             trajectories_per_update=2, image_shift=shift, updates=1, chunk=1)  # fmt: skip
+        tx, update = make_update(space, config)
+        params = space.init(jax.random.key(3))
+        _, _, metrics = update(params, tx.init(params), jnp.int32(0), jax.random.key(4), obs, ids)
+        losses.append(float(metrics["loss"]))
+    assert np.isfinite(losses).all() and losses[0] != losses[1], losses
+    with pytest.raises(ValueError, match="image observations"):
+        TrainConfig(env=envs.make_config("gridworld"), image_shift=2)
+    with pytest.raises(ValueError, match="image_shift"):
+        TrainConfig(env=TINY_MAZE, image_shift=-1)
+
+
+def test_goal_curve_takes_training_flags_after_a_separator():
+    flags = ["--trajectories-per-update", "16", "--goal-space.lattice-dim", "128", "--image-shift", "2",
+             "--goal-space.pairs.weights", "1", "1", "0.5", "0.5", "1", "1.5", "1.5"]  # fmt: skip
+    config = curve_config("maze", "lattice", "content", 600, 300, 1, Path("unused"), flags)
+    assert (config.trajectories_per_update, config.goal_space.lattice_dim, config.image_shift) == (16, 128, 2)
+    assert config.goal_space.pairs.weights == (1.0, 1.0, 0.5, 0.5, 1.0, 1.5, 1.5)
+    assert (config.updates, config.eval_every, config.seed, config.num_trajectories) == (600, 300, 1, 1000)
+    assert curve_config("fetchpush", "lattice", "content", 600, 600, 0, Path("unused")).env.camera == "workspace"
+    for flag in ("--updates", "--seed=2", "--out"):
+        with pytest.raises(ValueError, match="the curve sets it itself"):
+            curve_config("maze", "lattice", "content", 600, 600, 0, Path("unused"), [flag, "2"])

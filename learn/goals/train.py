@@ -73,6 +73,10 @@ class TrainConfig:
     trajectory_length: int = 64
     trajectories_per_update: int = 64
     """Trajectories drawn for each update; pairs are built among them (each observation is encoded once)."""
+    image_shift: int = 0
+    """Random-shift augmentation of image observations (0: none): every update, each training image is padded by
+    this many pixels (edge values) and cropped back to its size at a uniform offset. Labels stay those of the
+    unshifted images; held-out diagnostics see them unshifted."""
     updates: int = 3000
     chunk: int = 100
     """Updates per call of the update (one ``lax.scan``: ``learn/loops.py``); also the logging interval."""
@@ -95,6 +99,10 @@ class TrainConfig:
                      "eval_every", "ckpt_every"):  # fmt: skip
             set_field(self, what, check_positive_int(what, getattr(self, what)))
         set_field(self, "trajectory_length", check_int("trajectory_length", self.trajectory_length, 2))
+        set_field(self, "image_shift", check_int("image_shift", self.image_shift, 0))
+        if self.image_shift and not self.env.image_observations:
+            raise ValueError(f"image_shift ({self.image_shift}) needs image observations; "
+                             f"{type(self.env).name}'s are vectors")
         set_field(self, "seed", check_int("seed", self.seed, 0))
         set_field(self, "progress", check_bool("progress", self.progress))
         if self.num_trajectories < 2 or self.heldout_trajectories < 2:
@@ -147,6 +155,17 @@ def make_data(env, config: TrainConfig, key):
     return tuple(out)
 
 
+def shift_images(key: jax.Array, obs: jax.Array, pad: int) -> jax.Array:
+    """``obs: [B, L, H, W, C]`` with every image padded by ``pad`` pixels (edge values) and cropped back to ``H x W``
+    at its own uniform offset in ``[0, 2 pad]`` along each axis."""
+    h, w, c = obs.shape[-3:]
+    flat = obs.reshape(-1, h, w, c)
+    padded = jnp.pad(flat, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    offsets = jax.random.randint(key, (flat.shape[0], 2), 0, 2 * pad + 1)  # int32[B * L, 2]
+    crop = jax.vmap(lambda image, o: jax.lax.dynamic_slice(image, (o[0], o[1], 0), (h, w, c)))(padded, offsets)
+    return crop.reshape(obs.shape)
+
+
 def make_update(space, config: TrainConfig):
     """``(tx, update)``: ``update(params, opt_state, step, key, obs, ids) -> (params, opt_state, metrics)`` runs
     ``config.chunk`` updates (metrics averaged over them). ``step`` counts updates; the warm-up schedule sees
@@ -159,8 +178,11 @@ def make_update(space, config: TrainConfig):
         params, opt_state, step = carry
         k_pick, k_loss = jax.random.split(key)
         pick = jax.random.choice(k_pick, obs.shape[0], (config.trajectories_per_update,), replace=False)
+        batch = obs[pick]
+        if config.image_shift:
+            batch = shift_images(jax.random.fold_in(key, 1), batch, config.image_shift)  # the draws above unchanged
         (loss, metrics), grads = jax.value_and_grad(space.loss, has_aux=True)(
-            params, obs[pick], ids[pick], k_loss, step * env_steps_per_update
+            params, batch, ids[pick], k_loss, step * env_steps_per_update
         )
         updates, opt_state = tx.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
