@@ -21,7 +21,6 @@ import dataclasses
 from pathlib import Path
 
 import jax
-import tyro
 
 import envs
 from eval.goal_eval import category_means, reward_encoding, write_json
@@ -30,7 +29,7 @@ from eval.plots import plt, save
 from learn.cli import check_writable, run_cli
 from learn.goals import RewardEncodingConfig, make_goal_config
 from learn.goals.labels import LABELS
-from learn.goals.train import TrainConfig, default_config, train
+from learn.goals.train import TrainConfig, default_config, train, with_flags
 from learn.records import read_record
 
 
@@ -91,8 +90,8 @@ def curve_config(env_name: str, goal_space: str, labels: str, updates: int, ever
     base = dataclasses.replace(default_config(env_name, goal_space), env=env_config,
                                goal_space=make_goal_config(goal_space))  # fmt: skip
     if train_flags:
-        check_train_flags(list(train_flags))
-        base = tyro.cli(TrainConfig, default=base, args=list(train_flags), prog="python -m eval.goal_curve ... --")
+        check_train_flags(train_flags)
+        base = with_flags(base, train_flags, prog="python -m eval.goal_curve ... --")
     return dataclasses.replace(base, labels=labels, updates=updates, chunk=min(base.chunk, every), eval_every=every,
                                ckpt_every=every, seed=seed, out=out)  # fmt: skip
 

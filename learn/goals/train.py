@@ -394,7 +394,13 @@ def parse(argv: list[str] | None = None) -> TrainConfig:
     pre.add_argument("--env", choices=sorted(envs.CONFIGS), default=envs.DEFAULT_ENV)
     pre.add_argument("--goal-space", choices=sorted(CONFIGS), default="lattice")
     known, rest = pre.parse_known_args(argv)
-    return tyro.cli(TrainConfig, default=default_config(known.env, known.goal_space), args=rest, description=__doc__)
+    return with_flags(default_config(known.env, known.goal_space), rest)
+
+
+def with_flags(base: TrainConfig, flags: list[str], prog: str | None = None) -> TrainConfig:
+    """``base`` with the CLI's field flags ``flags`` applied (``--updates 1000``, ``--goal-space.lattice-dim 128``);
+    the flags ``--env`` and ``--goal-space``, which pick ``base``, are :func:`parse`'s."""
+    return tyro.cli(TrainConfig, default=base, args=list(flags), prog=prog, description=__doc__)
 
 
 def main(argv: list[str] | None = None):
