@@ -19,9 +19,10 @@ from learn.crl.run import TrainArgs, train
 class CRLDemoConfig:
     """Budgets of the demo's pretraining and novel-reward runs (the same for every agent)."""
 
-    pretrain_env_steps: int = 320_000
-    """Pretraining env steps per agent (5,000 updates of 64 at the ``cpu-small`` preset): the same experience and
-    the same number of updates for every agent, however fast its goal space runs."""
+    pretrain_env_steps: int = 192_000
+    """Pretraining env steps per agent (3,000 updates of 64 at the ``cpu-small`` preset): the same experience and
+    the same number of updates for every agent, however fast its goal space runs. (320,000 gave about the same
+    success, 0.34 / 0.46 / 0.11, and held ``make demo`` over its 15 minutes on a slow day.)"""
     latent_goals: GoalMode = "latent_sequence"
     """How the latent-goal agents relabel: with single observations and with sequences encoded by their space."""
     train_goal_space: bool = False

@@ -143,11 +143,17 @@ class GoalSpace:
         """The typical magnitude of goals ``f32[N, G]`` that the generator starts and moves at (``f32[]``)."""
         return jnp.float32(1.0)
 
+    def reward_goal_features(self, params: Params, goals: jax.Array) -> jax.Array:
+        """What the reward encoding's loss reads of each data goal ``f32[N, G]``, computed once before the
+        generator's updates (``f32[N, ...]``): the goals themselves, unless a space can do part of its energy's
+        work on the data goals alone."""
+        return goals
+
     def reward_log_energy(self, params: Params, goals: jax.Array, target: jax.Array,
                           calibration: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:  # fmt: skip
-        """``(log E, log (1 - E))`` of ``goals: f32[N, G]`` under a generated ``target: f32[1, G]`` in the reward
-        encoding's loss; ``calibration = (scale, bias)`` are the generator's own scalars, used by spaces whose
-        energy needs calibrating (observational goals)."""
+        """``(log E, log (1 - E))`` of data goals under a generated ``target: f32[1, G]`` in the reward encoding's
+        loss; ``goals`` are rows of :meth:`reward_goal_features`; ``calibration = (scale, bias)`` are the
+        generator's own scalars, used by spaces whose energy needs calibrating (observational goals)."""
         return self.log_energy(params, goals, target)
 
 

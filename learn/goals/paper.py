@@ -222,6 +222,23 @@ class PaperGoalSpace(GoalSpace):
         code = straight_through(key, logits) if key is not None else mode(logits)
         return code.reshape(raw.shape[0], -1)
 
+    def reward_goal_features(self, params, goals):
+        """The energy MLP's first layer is linear in ``[x, y]``: its ``x`` half of every data goal, ``f32[N, hidden]``,
+        is computed once, so that each generator update runs only the rest of the MLP."""
+        first = params["params"]["energy_mlp"]["Dense_0"]
+        return goals @ first["kernel"][: self.goal_dim]
+
+    def reward_log_energy(self, params, goals, target, calibration):
+        """:meth:`log_energy` of data goals, given as :meth:`reward_goal_features` rows, under ``target: f32[1, G]``."""
+        layers = params["params"]["energy_mlp"]
+        first = layers["Dense_0"]
+        h = goals + target @ first["kernel"][self.goal_dim :] + first["bias"]  # f32[N, hidden]
+        for i in range(1, len(layers)):
+            dense = layers[f"Dense_{i}"]
+            h = nn.relu(h) @ dense["kernel"] + dense["bias"]
+        logit = h[..., 0]  # f32[N]
+        return jax.nn.log_sigmoid(logit), jax.nn.log_sigmoid(-logit)
+
     def _energy_logits(self, params, x, y):
         x, y = jnp.broadcast_arrays(x, y)
         return self.net.apply(params, x, y, method=PaperNet.energy_logit)

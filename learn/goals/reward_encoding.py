@@ -109,6 +109,7 @@ def encode_reward(space, params, goals: jax.Array, rewards: jax.Array, key: jax.
     p_neg = negatives / jnp.maximum(negatives.sum(), 1.0)
     half = config.batch_size // 2
     scale = space.generator_scale(goals)
+    features = space.reward_goal_features(params, goals)  # f32[N, ...], once for every update
 
     def loss_fn(gen_params, key):
         k_sample, k_pos, k_neg = jax.random.split(key, 3)
@@ -120,7 +121,7 @@ def encode_reward(space, params, goals: jax.Array, rewards: jax.Array, key: jax.
             idx = jnp.concatenate([idx_pos, idx_neg])
         else:
             idx = idx_pos
-        log_e, log_not_e = space.reward_log_energy(params, goals[idx], g, (a, b))
+        log_e, log_not_e = space.reward_log_energy(params, features[idx], g, (a, b))
         r = rewards[idx]
         return -jnp.mean(r * log_e + (1.0 - r) * log_not_e)
 
