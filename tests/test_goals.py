@@ -373,16 +373,15 @@ def test_paper_space_joins_rewarding_goals(paper):
 def test_reward_goal_features_give_each_space_its_own_energy(paper, lattice):
     """The reward encoding reads data goals through ``reward_goal_features`` once (the paper's space keeps its
     energy MLP's first layer there); the energy it computes from them is the space's ``log_energy``."""
-    for space, params, cell_obs in (paper, lattice):
+    for (space, params, cell_obs), width in ((paper, paper[0].config.hidden), (lattice, lattice[0].goal_dim)):
         goals = single_goals(space, params, cell_obs)  # f32[N, G]
         target = goals[3:4]
+        features = space.reward_goal_features(params, goals)
+        assert features.shape == (len(goals), width)
         want = space.log_energy(params, goals, target)
-        got = space.reward_log_energy(params, space.reward_goal_features(params, goals), target, (1.0, 0.0))
+        got = space.reward_log_energy(params, features, target, (1.0, 0.0))
         for w, g in zip(want, got):
             np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-5)
-    space, params, cell_obs = paper
-    goals = single_goals(space, params, cell_obs)
-    assert space.reward_goal_features(params, goals).shape == (len(goals), space.config.hidden)
 
 
 def test_roc_auc():
