@@ -35,12 +35,16 @@ from learn.records import read_record
 
 def curve_point(env, space, params, step: int, diagnostics: dict, key, num_train: int, num_test: int) -> dict:
     """One point of the curve: ``update``, ``codes`` (distinct single-observation codes), ``heldout`` (pair accuracy
-    per kind and overall) and ``auc`` (mean reward-encoding AUC per reward category)."""
+    per kind and overall), ``auc`` (mean reward-encoding AUC per reward category), ``probe`` (the same means of the
+    linear probe of the space's single-observation goals: what they hold) and ``rewards`` (each reward's AUC)."""
     method = RewardEncodingConfig(method="join") if space.exact_join else None
     table = reward_encoding(env, {space.kind: (space, params, method)}, key, num_train, num_test)
+    probes = {r: {"category": row["category"], space.kind: row["probe"][space.kind]} for r, row in table.items()}
     return {"update": step, "codes": diagnostics["distinct_single_codes"],
             "observations": diagnostics["distinct_observations"], "heldout": diagnostics["heldout_pairs"],
-            "auc": {cat: means[space.kind] for cat, means in category_means(table, [space.kind]).items()}}
+            "auc": {cat: means[space.kind] for cat, means in category_means(table, [space.kind]).items()},
+            "probe": {cat: means[space.kind] for cat, means in category_means(probes, [space.kind]).items()},
+            "rewards": {r: row[space.kind] for r, row in table.items()}}
 
 
 def plot_curve(curve: list[dict], path: Path, title: str, warmup_updates: int | None) -> None:
@@ -55,10 +59,13 @@ def plot_curve(curve: list[dict], path: Path, title: str, warmup_updates: int | 
     axes[1].set_title("held-out pair accuracy")
     axes[1].legend(fontsize=7)
     for cat in curve[0]["auc"]:
-        axes[2].plot(steps, [p["auc"][cat] for p in curve], marker="o", label=cat)
+        line = axes[2].plot(steps, [p["auc"][cat] for p in curve], marker="o", label=cat)[0]
+        if all(p.get("probe", {}).get(cat) is not None for p in curve):  # points from before the probe have none
+            axes[2].plot(steps, [p["probe"][cat] for p in curve], ls="--", color=line.get_color(),
+                         label=f"{cat}: linear probe")  # fmt: skip
     axes[2].axhline(0.5, color="grey", lw=0.8, ls=":")
     axes[2].set_ylim(0.4, 1.0)  # chance to perfect, so a small wiggle does not fill the panel
-    axes[2].set_title("reward-encoding AUC (category means)")
+    axes[2].set_title("reward-encoding AUC (category means; dashed: probe)")
     axes[2].legend(fontsize=7)
     for ax in axes:
         ax.set_xlabel("updates")

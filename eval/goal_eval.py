@@ -5,7 +5,9 @@ observations (independent of any policy) are encoded as single-observation goals
 space's ``score`` of each observation's goal (``E(g_obs, g_target)``; cosine similarity for observational goals)
 over the env's top-down grid (``Env.top_down``), each bin the mean over the states that fall in it (for the maze:
 over headings; for FetchPush: the block's position for object rewards, the gripper's for the others). AUCs rank
-the held-out states by the space's ``rank_score`` (``log E``), which float32 does not round to ties.
+the held-out states by the space's ``rank_score`` (``log E``), which float32 does not round to ties. Beside each
+space's AUC, a linear probe of its single-observation goals says whether a reward is held in them at all, where the
+space's own goal fails to express it.
 """
 
 from __future__ import annotations
@@ -21,7 +23,10 @@ import numpy as np
 from eval.plots import draw_top_down, plt, save
 from learn.goals import RewardEncodingConfig, encode_reward
 from learn.goals.diagnostics import jitted_method, single_goals
-from learn.metrics import roc_auc
+from learn.metrics import linear_probe_auc, roc_auc
+
+PROBE_MAX_DIM = 1024
+"""Widest goals the linear probe is fitted to (image observations, 12,288 values, are left out)."""
 
 
 @functools.cache
@@ -32,17 +37,26 @@ def jitted_encoder(space, config: RewardEncodingConfig):
 
 
 def reward_encoding(env, spaces: dict, key, num_train: int = 20000, num_test: int = 10000,
-                    config: RewardEncodingConfig = RewardEncodingConfig(), out: Path | None = None) -> dict:
+                    config: RewardEncodingConfig = RewardEncodingConfig(), out: Path | None = None,
+                    probe_max_dim: int = PROBE_MAX_DIM) -> dict:
     """Encode every reward of ``env`` into a goal of each space in ``spaces`` (``name -> (space, params,
     config)``, the config optional), score held-out observations, and return
-    ``{reward: {"category": ..., name: auc, ...}}``. With ``out``, a PNG per reward (ground truth and each
-    space's heatmap over ``env.top_down()``) goes to ``out/reward_<name>.png``."""
+    ``{reward: {"category": ..., name: auc, ..., "probe": {name: auc}}}``. ``probe``: the AUC of a linear probe
+    (:func:`learn.metrics.linear_probe_auc`) of each distinct space's single-observation goals, fitted to the
+    reward on the training states (``None`` where the goals have more than ``probe_max_dim`` coordinates): what
+    the goals hold, beside what the space's own goal expresses. With ``out``, a PNG per reward (ground truth and
+    each space's heatmap over ``env.top_down()``) goes to ``out/reward_<name>.png``."""
     k_train, k_test, k_enc = jax.random.split(key, 3)
     train_states = env.sample_states(k_train, num_train)
     test_states = env.sample_states(k_test, num_test)
-    goals = {}
+    goals, probed = {}, {}  # probed: the first name of each distinct (space, params), whose goals are probed
     for name, (space, params, _) in spaces.items():
+        same = next((n for n in goals if spaces[n][0] is space and spaces[n][1] is params), None)
+        if same is not None:  # another encoder of the same space and params: its goals, once
+            goals[name] = goals[same]
+            continue
         goals[name] = (single_goals(space, params, train_states.obs), single_goals(space, params, test_states.obs))
+        probed[name] = space.goal_dim <= probe_max_dim
     top = env.top_down()
     table = {}
     for r_name, reward in env.rewards.items():
@@ -59,6 +73,9 @@ def reward_encoding(env, spaces: dict, key, num_train: int = 20000, num_test: in
             row[name] = roc_auc(rank, r_test) if 0 < r_test.sum() < len(r_test) else None
             if top is not None:
                 heat[name] = top.mean(xy, np.asarray(jitted_method(space, "score")(params, g_test, target)))
+        both = 0 < r_test.sum() < len(r_test) and 0 < np.asarray(r_train).sum() < len(r_train)  # two classes each
+        row["probe"] = {name: linear_probe_auc(goals[name][0], r_train, goals[name][1], r_test) if fit and both
+                        else None for name, fit in probed.items()}  # fmt: skip
         table[r_name] = row
         if out is not None and top is not None:
             panels = [("ground truth", top.mean(xy, r_test))]
@@ -85,6 +102,12 @@ def auc_markdown(table: dict, columns: list[str], title: str = "") -> str:
         lines.append(f"| {name} | {row['category']} | " + " | ".join(_fmt(row[c]) for c in columns) + " |")
     for cat, means in category_means(table, columns).items():
         lines.append(f"| *mean {cat}* | | " + " | ".join(f"**{_fmt(means[c])}**" for c in columns) + " |")
+    probes = {name: None for row in table.values() for name, auc in row.get("probe", {}).items() if auc is not None}
+    if probes:  # what the goals hold linearly, beside what each space's goal expresses
+        probe_table = {r: {"category": row["category"], **row["probe"]} for r, row in table.items()}
+        lines += ["", "Linear probe of each space's single-observation goals (AUC; `learn.metrics.linear_probe_auc`, "
+                  "fitted on the training states; not a goal):", ""]
+        lines += auc_markdown(probe_table, list(probes)).splitlines()
     return "\n".join(lines) + "\n"
 
 

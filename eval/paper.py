@@ -19,7 +19,8 @@ kept, an interrupted goal model or pretraining run resumes from its last checkpo
 
 ``paper_run.json`` records the run's config; a folder holding another config is refused. ``--preset cpu`` fits
 this project's 2-core CPU (its budgets are in ``PRESETS`` and the README), ``--preset paper`` uses the paper's
-(A.3-A.4: for a GPU), ``--preset toy`` checks the pipeline in minutes; ``--seeds``, ``--goal-updates`` (one number
+(A.3-A.4: for a GPU), ``--preset toy`` checks the pipeline in minutes; ``--until STAGE`` stops after that stage
+(a later call goes on from there); ``--seeds``, ``--goal-updates`` (one number
 for every learned space) and ``--pretrain-env-steps`` change the preset's budgets (recorded in ``paper_run.json``);
 FetchPush runs on the ``workspace`` camera unless ``--camera crl`` (``PAPER_ENV_FIELDS``).
 The JSON of reward encoding is
@@ -37,7 +38,7 @@ from pathlib import Path
 import jax
 
 import envs
-from envs.checks import check_positive_int
+from envs.checks import check_choice, check_positive_int
 from eval.goal_eval import auc_markdown, category_means, reward_encoding
 from eval.novel_rewards import NovelRewardConfig
 from eval.novel_table import novel_reward_table
@@ -187,8 +188,10 @@ class PaperRun:
         self.env = envs.make(config.env, num_envs=1)
 
     # ------------------------------------------------------------------------------------------------ stages
-    def run(self) -> dict:
-        """Every stage not yet finished; returns the stages' results."""
+    def run(self, until: str | None = None) -> dict:
+        """Every stage not yet finished, up to and including ``until`` (``None``: the last); returns the results of
+        the stages up to it."""
+        stages = STAGES if until is None else STAGES[: STAGES.index(check_choice("until", until, STAGES)) + 1]
         check_writable(self.out)
         record = config_record(self.config)
         path = self.out / "paper_run.json"
@@ -199,7 +202,7 @@ class PaperRun:
                                  " choose another --out")
         write_record(path, record)
         results = {}
-        for stage in STAGES:
+        for stage in stages:
             marker = self.out / "stages" / f"{stage}.json"
             if marker.exists():
                 self.log(f"[{stage}] finished earlier: kept")
@@ -335,6 +338,8 @@ def main(argv=None) -> dict:
                         help="env steps of every agent's pretraining (default: the preset's)")
     parser.add_argument("--camera", choices=("workspace", "crl"), default=None,
                         help="fetchpush only: the image camera (default: the preset's, workspace)")
+    parser.add_argument("--until", choices=STAGES, default=None,
+                        help="stop after this stage (a later call without it goes on from there)")
     args = parser.parse_args(argv)
 
     def run():
@@ -342,7 +347,7 @@ def main(argv=None) -> dict:
                               args.pretrain_env_steps)
         config = with_camera(config, args.camera)
         out = args.out or Path("runs/paper") / args.env
-        return PaperRun(config, out).run()
+        return PaperRun(config, out).run(until=args.until)
 
     return run_cli(run)
 

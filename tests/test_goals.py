@@ -30,7 +30,7 @@ from learn.goals.diagnostics import heldout_pair_metrics, single_goals
 from learn.goals.labels import content_ids, trajectory_ids
 from learn.goals.paper import PaperNet, straight_through, usage_deficit
 from learn.goals.train import TrainConfig, make_update
-from learn.metrics import roc_auc
+from learn.metrics import linear_probe_auc, roc_auc
 
 # ------------------------------------------------------------------------------------------------ pairs
 NUM_TRAJ, LENGTH = 12, 32
@@ -390,3 +390,18 @@ def test_roc_auc():
     assert roc_auc([0.5, 0.5, 0.5, 0.5], [0, 1, 0, 1]) == 0.5
     with pytest.raises(ValueError):
         roc_auc([0.1, 0.2], [1, 1])
+
+
+def test_linear_probe_auc_reads_what_features_hold():
+    rng = np.random.default_rng(0)
+    label = rng.random(4000) < 0.3  # bool[4000]
+    noise = rng.normal(size=(4000, 5))
+    held = np.c_[noise[:, :4], label + 0.3 * noise[:, 4]]  # the label in one coordinate, under noise
+    assert linear_probe_auc(held[:3000], label[:3000], held[3000:], label[3000:]) > 0.95
+    mixed = held @ rng.normal(size=(5, 5))  # the same information spread over every coordinate
+    assert linear_probe_auc(mixed[:3000], label[:3000], mixed[3000:], label[3000:]) > 0.95
+    assert abs(linear_probe_auc(noise[:3000], label[:3000], noise[3000:], label[3000:]) - 0.5) < 0.05
+    with pytest.raises(ValueError, match="both positive and negative"):
+        linear_probe_auc(noise, np.ones(4000), noise, label)
+    with pytest.raises(ValueError, match=r"\[N, D\]"):
+        linear_probe_auc(noise, label, noise[:, :3], label)

@@ -33,6 +33,16 @@ def test_pipeline_at_toy_size(env_name, tmp_path):
         assert row["category"] == env.rewards[reward].category and row["labels"] == "content"
         assert all(row[k] is None or 0.0 <= row[k] <= 1.0 for k in ("lattice", "paper", "observational"))
         assert (tmp_path / "heatmaps" / f"reward_{reward}.png").stat().st_size > 0
+    # ... and beside it the linear probe of each distinct space's goals (the lattice once for its two encoders;
+    # observational goals only where they are narrow enough: GridWorld's LiDAR, not the 64x64 images).
+    probes = [row["probe"] for row in json.loads((tmp_path / "reward_encoding_all.json").read_text()).values()]
+    assert all(set(p) == {"lattice", "paper", "observational"} for p in probes)
+    assert all(p[k] is None or 0.0 <= p[k] <= 1.0 for p in probes for k in p)
+    assert any(p["lattice"] is not None for p in probes)
+    if env_name == "gridworld":
+        assert any(p["observational"] is not None for p in probes)
+    else:
+        assert all(p["observational"] is None for p in probes)
     # Pretraining: every agent and seed; novel rewards: every agent (the lattice twice) over its seeds.
     config = make_preset(env_name, "toy")
     for agent in config.agents:
@@ -51,6 +61,13 @@ def test_pipeline_at_toy_size(env_name, tmp_path):
         PaperRun(make_preset(env_name, "toy"), tmp_path, log=logs.append).run()
         assert all(f"[{stage}] finished earlier: kept" in logs for stage in STAGES)
         assert {p: p.stat().st_mtime_ns for p in (tmp_path / "stages").iterdir()} == before
+        # --until: the stages up to it, and nothing after (a later call goes on from there).
+        part = tmp_path / "until"
+        assert set(PaperRun(make_preset(env_name, "toy"), part, log=logs.append).run(until="goal_models")) == {
+            "goal_models"}
+        assert [p.name for p in (part / "stages").iterdir()] == ["goal_models.json"] and not (part / "crl").exists()
+        with pytest.raises(ValueError, match="unknown until"):
+            PaperRun(make_preset(env_name, "toy"), part).run(until="heatmaps")
         with pytest.raises(ValueError, match="another config .*seeds"):
             run_toy(env_name, tmp_path, seeds=3)
         # A novel-reward stage killed before its end continues from the adaptations it had finished.
