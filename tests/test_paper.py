@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import pytest
 
 import envs
 from eval.criteria import CRITERIA
+from eval.goal_eval import PROBE_MAX_DIM
 from eval.paper import STAGES, PaperRun, make_preset, with_budgets, with_camera
 
 
@@ -34,12 +36,12 @@ def test_pipeline_at_toy_size(env_name, tmp_path):
         assert all(row[k] is None or 0.0 <= row[k] <= 1.0 for k in ("lattice", "paper", "observational"))
         assert (tmp_path / "heatmaps" / f"reward_{reward}.png").stat().st_size > 0
     # ... and beside it the linear probe of each distinct space's goals (the lattice once for its two encoders;
-    # observational goals only where they are narrow enough: GridWorld's LiDAR, not the 64x64 images).
+    # observational goals only where they are narrow enough: LiDAR and the toy FetchPush's state, not 64x64 images).
     probes = [row["probe"] for row in json.loads((tmp_path / "reward_encoding_all.json").read_text()).values()]
     assert all(set(p) == {"lattice", "paper", "observational"} for p in probes)
     assert all(p[k] is None or 0.0 <= p[k] <= 1.0 for p in probes for k in p)
     assert any(p["lattice"] is not None for p in probes)
-    if env_name == "gridworld":
+    if math.prod(env.spec.obs_shape) <= PROBE_MAX_DIM:
         assert any(p["observational"] is not None for p in probes)
     else:
         assert all(p["observational"] is None for p in probes)
