@@ -62,6 +62,8 @@ def reward_encoding(env, spaces: dict, key, num_train: int = 20000, num_test: in
     for r_name, reward in env.rewards.items():
         r_train = reward(train_states)
         r_test = np.asarray(reward(test_states))
+        # A reward constant over the held-out states (e.g. the only room of a one-room map) has no AUC.
+        has_auc = _two_classes(r_test)
         row = {"category": reward.category}
         heat = {}
         xy = np.asarray(env.reward_xy(test_states, reward))
@@ -69,11 +71,10 @@ def reward_encoding(env, spaces: dict, key, num_train: int = 20000, num_test: in
             g_train, g_test = goals[name]
             target = jitted_encoder(space, cfg or config)(params, g_train, r_train, jax.random.fold_in(k_enc, 0))
             rank = np.asarray(jitted_method(space, "rank_score")(params, g_test, target))  # f32[num_test]
-            # A reward constant over the held-out states (e.g. the only room of a one-room map) has no AUC.
-            row[name] = roc_auc(rank, r_test) if 0 < r_test.sum() < len(r_test) else None
+            row[name] = roc_auc(rank, r_test) if has_auc else None
             if top is not None:
                 heat[name] = top.mean(xy, np.asarray(jitted_method(space, "score")(params, g_test, target)))
-        both = 0 < r_test.sum() < len(r_test) and 0 < np.asarray(r_train).sum() < len(r_train)  # two classes each
+        both = has_auc and _two_classes(np.asarray(r_train))  # the probe is fitted on the training states too
         row["probe"] = {name: linear_probe_auc(goals[name][0], r_train, goals[name][1], r_test) if fit and both
                         else None for name, fit in probed.items()}  # fmt: skip
         table[r_name] = row
@@ -87,6 +88,11 @@ def reward_encoding(env, spaces: dict, key, num_train: int = 20000, num_test: in
             fig.suptitle(f"{r_name} ({reward.category})")
             save(fig, out / f"reward_{r_name}.png")
     return table
+
+
+def _two_classes(labels: np.ndarray) -> bool:
+    """Whether the binary ``labels`` hold both classes (an AUC, or a probe's fit, needs both)."""
+    return 0 < labels.sum() < len(labels)
 
 
 def _fmt(value, digits: int = 3) -> str:
