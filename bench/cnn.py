@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from learn.cli import check_writable_file
+from learn.host import allocator
 from learn.nets import ImageDecoder, NatureCNN
 
 
@@ -173,8 +174,8 @@ def main(argv=None) -> dict:
         print(f"cnn {name:<6} batch {args.batch}: {row['images_per_s']:8.0f} images/s {row['gflops']:7.1f} GFLOP/s "
               f"({row['page_faults']} page faults per call)", flush=True)  # fmt: skip
     print(f"cnn speedup {cnn['speedup']:.2f}x, {100 * cnn['fraction_of_matmul']:.0f}% of the matmul rate", flush=True)
-    result = {"bench": "cnn", "load_avg_1m": load, "env": env, "device": str(jax.devices()[0]),
-              "matmul_gflops": matmul_gflops, "matmul": rates, "cnn": cnn}  # fmt: skip
+    result = {"bench": "cnn", "allocator": allocator(), "load_avg_1m": load, "env": env,
+              "device": str(jax.devices()[0]), "matmul_gflops": matmul_gflops, "matmul": rates, "cnn": cnn}  # fmt: skip
     if args.decoder_batch:
         dec = bench_decoder(args.decoder_batch, max(2, args.repeats // 3))
         dec["speedup"] = dec["matmul"]["images_per_s"] / dec["conv"]["images_per_s"]

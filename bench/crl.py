@@ -39,6 +39,7 @@ from learn.crl import make_train, preset
 from learn.crl.config import GOAL_MODES
 from learn.crl.sharding import host_device_flags, make_mesh
 from learn.goals import make_goal_config, make_goal_space
+from learn.host import allocator
 
 
 def goal_space_for(config, goal_space: str):
@@ -135,7 +136,7 @@ def main(argv=None) -> dict:
             name = row_name(r["goals"], r["state_latent"], r.get("abstract_extra"))
             print(f"  {name:<16} batch={r['batch_size']:<5} {r['ratio_vs_observational']:.2f}x observational")
     result = {"env": args.env, "preset": args.preset, "rows": rows, "load_avg_1m": load,
-              "load_avg_1m_end": os.getloadavg()[0], "device": str(jax.devices()[0]),
+              "load_avg_1m_end": os.getloadavg()[0], "allocator": allocator(), "device": str(jax.devices()[0]),
               "device_count": jax.device_count()}
     if args.out:
         args.out.write_text(json.dumps(result, indent=1))
@@ -166,7 +167,7 @@ def compare_devices(args) -> dict:
         print(f"{r['devices']:>7} {r['batch_size']:>6} {r['updates_per_s']:>10.1f} {r['env_steps_per_s']:>12,.0f} "
               f"{r['speedup']:>11.2f}x")
     result = {"env": args.env, "preset": args.preset, "rows": rows, "load_avg_1m": load,
-              "load_avg_1m_end": os.getloadavg()[0], "backend": jax.default_backend()}
+              "load_avg_1m_end": os.getloadavg()[0], "allocator": allocator(), "backend": jax.default_backend()}
     if args.out:
         args.out.write_text(json.dumps(result, indent=1))
     return result

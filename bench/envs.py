@@ -38,6 +38,7 @@ import jax
 from envs.rollout import random_policy, rollout
 from learn.cli import check_writable_file
 from learn.crl.sharding import host_device_flags
+from learn.host import allocator
 
 
 def steps_per_second(env, num_steps: int, repeats: int = 3, cpu: bool = False):
@@ -195,6 +196,7 @@ def compare_devices(name: str, counts: list[int], rounds: int, anchor: bool = Tr
     if anchor and hasattr(module, "finish"):
         result = module.finish(result)
     result["load_avg_1m"] = os.getloadavg()[0]
+    result["allocator"] = allocator()
     print(f"{'impl':<10} {'devices':>7} {'B':>6} {'steps/s':>12} {'cpu us/step':>11} {'load':>5}")
     for row in rows:
         print(f"{row['impl']:<10} {row['devices']:>7} {row['B']:>6} {row['steps_per_s']:>12,.0f} "

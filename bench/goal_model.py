@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from learn.cli import check_writable_file
 from learn.goals import make_goal_config, make_goal_space
 from learn.goals.train import default_config, make_data, make_env, make_update
+from learn.host import allocator
 
 DATA = {"gridworld": 256, "maze": 16}
 """Training trajectories per env (of ``default_config(env).trajectory_length``)."""
@@ -63,7 +64,7 @@ def main(argv=None) -> dict:
         rate = updates_per_second(kind, chunk, repeats, args.env)
         rows.append({"impl": kind, "batch": 256, "updates_per_s": rate})
         print(f"goal model {args.env} {kind:<8} batch 256: {rate:8.2f} updates/s", flush=True)
-    result = {"bench": "goal_model", "env": args.env, "chunk": chunk, "rows": rows,
+    result = {"bench": "goal_model", "env": args.env, "allocator": allocator(), "chunk": chunk, "rows": rows,
               "ratio": rows[0]["updates_per_s"] / rows[1]["updates_per_s"]}  # fmt: skip
     print(json.dumps({"ratio": result["ratio"]}))
     if args.out:
