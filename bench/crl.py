@@ -4,12 +4,16 @@
 Times the jitted, donated ``update`` of ``learn.crl.make_train`` (each call: ``updates_per_chunk`` x [collect
 ``steps_per_update`` env steps over ``num_envs`` envs -> insert -> one SGD step]). Compiles first, then takes
 the best of ``--repeats`` timed calls. Prints SGD updates/s and env steps/s per batch size and writes JSON
-``{"env", "preset", "rows": [{"goals", "batch_size", "num_envs", "updates_per_s", "env_steps_per_s"}, ...],
-"load_avg_1m", "load_avg_1m_end"}`` (the 1-minute load averages at the start and the end: this CPU is shared).
+``{"env", "preset", "rows": [{"goals", "batch_size", "num_envs", "updates_per_s", "env_steps_per_s",
+"mflop_per_update", "gflops"}, ...], "load_avg_1m", "load_avg_1m_end", "allocator"}`` (the 1-minute load
+averages at the start and the end: this CPU is shared). ``mflop_per_update`` is XLA's count of one update's
+floating-point operations (single-device rows; ``None`` where the backend gives none), ``gflops`` the rate that
+makes: rows at one rate are bound by their arithmetic, and differ by how much of it they do.
 
-``--goals observational latent_sequence``: each goal mode in the same run (latent modes with a fresh ``--goal-space``,
-fixed unless ``--train-goal-space``); rows gain ``ratio_vs_observational``. ``--without-state-latent`` times each
-latent mode again with ``state_latent`` off (the networks without the observation's own latent; rows say which).
+``--goals observational latent_sequence``: each goal mode in the same run (latent modes with a fresh
+``--goal-space``, fixed unless ``--train-goal-space``); rows gain ``ratio_vs_observational`` and
+``flop_ratio_vs_observational``. ``--without-state-latent`` times each latent mode again with ``state_latent``
+off (the networks without the observation's own latent; rows say which).
 ``--abstract-extra`` times ``latent_abstract`` again with ``abstract_extra`` and ``abstract_head`` (every row
 relabeled concretely and abstractly, two losses per update, a critic embedding each; rows say which).
 
@@ -38,6 +42,7 @@ from learn.cli import check_writable_file
 from learn.crl import make_train, preset
 from learn.crl.config import GOAL_MODES
 from learn.crl.sharding import host_device_flags, make_mesh
+from learn.crl.train import Trainer
 from learn.goals import make_goal_config, make_goal_space
 from learn.host import allocator
 
@@ -53,8 +58,10 @@ def goal_space_for(config, goal_space: str):
 def bench_update(config, repeats: int = 3, devices: int = 0, goal_space: str = "lattice") -> dict:
     """Best-of-``repeats`` throughput of one ``update`` call for ``config`` (``devices > 0``: data-parallel over
     that many devices; 0: the single-device program)."""
-    init, update = make_train(config, goal_space_for(config, goal_space), mesh=make_mesh(devices) if devices else None)
+    space = goal_space_for(config, goal_space)
+    init, update = make_train(config, space, mesh=make_mesh(devices) if devices else None)
     state = init(jax.random.key(0))
+    flops = None if devices else update_flops(config, space, state)
     state, metrics = update(state)  # compile, and fill the buffer a little
     jax.block_until_ready(metrics)
     best = float("inf")
@@ -74,7 +81,18 @@ def bench_update(config, repeats: int = 3, devices: int = 0, goal_space: str = "
         "num_envs": config.num_envs,
         "updates_per_s": updates / best,
         "env_steps_per_s": updates * config.env_steps_per_update / best,
+        "mflop_per_update": None if flops is None else flops / 1e6,
+        "gflops": None if flops is None else flops * updates / best / 1e9,
     }
+
+
+def update_flops(config, goal_space, state) -> float | None:
+    """XLA's count of the floating-point operations of one update (collect ``steps_per_update`` env steps, one SGD
+    step) of the single-device program, or ``None`` where the backend gives none."""
+    trainer = Trainer(config, goal_space)
+    cost = jax.jit(trainer.one).lower(state).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    return (cost or {}).get("flops")
 
 
 def row_name(goals: str, state_latent: bool | None, abstract_extra: bool | None = None) -> str:
@@ -126,15 +144,23 @@ def main(argv=None) -> dict:
             row = bench_update(config, args.repeats, args.child_devices, args.goal_space)
             rows.append(row)
             name = row_name(goals, row["state_latent"], row["abstract_extra"])
+            work = ""
+            if row["gflops"] is not None:
+                work = f" {row['mflop_per_update']:>7.0f} MFLOP/update {row['gflops']:>6.1f} GFLOP/s"
             print(f"crl {args.env}/{args.preset} {name:<16} devices={row['devices']} batch={batch:<5} "
                   f"envs={row['num_envs']:<4} {row['updates_per_s']:>8.1f} updates/s "
-                  f"{row['env_steps_per_s']:>12,.0f} env steps/s", flush=True)
+                  f"{row['env_steps_per_s']:>12,.0f} env steps/s{work}", flush=True)
     reference = {r["batch_size"]: r["updates_per_s"] for r in rows if r["goals"] == "observational"}
+    reference_flops = {r["batch_size"]: r["mflop_per_update"] for r in rows if r["goals"] == "observational"}
     for r in rows:
         if r["batch_size"] in reference:
             r["ratio_vs_observational"] = r["updates_per_s"] / reference[r["batch_size"]]
             name = row_name(r["goals"], r["state_latent"], r.get("abstract_extra"))
-            print(f"  {name:<16} batch={r['batch_size']:<5} {r['ratio_vs_observational']:.2f}x observational")
+            work = ""
+            if r["mflop_per_update"] and reference_flops.get(r["batch_size"]):
+                r["flop_ratio_vs_observational"] = r["mflop_per_update"] / reference_flops[r["batch_size"]]
+                work = f", {r['flop_ratio_vs_observational']:.2f}x its FLOPs per update"
+            print(f"  {name:<16} batch={r['batch_size']:<5} {r['ratio_vs_observational']:.2f}x observational{work}")
     result = {"env": args.env, "preset": args.preset, "rows": rows, "load_avg_1m": load,
               "load_avg_1m_end": os.getloadavg()[0], "allocator": allocator(), "device": str(jax.devices()[0]),
               "device_count": jax.device_count()}

@@ -15,7 +15,7 @@ from envs.core import BoxActions, DiscreteActions
 from learn.crl import CRLConfig, LossConfig, NetworkConfig, env_steps, make_evaluate, make_train, preset, random_success
 from learn.crl import buffer as rb
 from learn.crl.losses import actor_loss, alpha_loss, kl_to_uniform
-from learn.crl.networks import init_params, make_nets
+from learn.crl.networks import every_discrete_action, init_params, make_nets
 from learn.goals.base import GoalSpace
 
 TINY = preset("gridworld", "tiny")
@@ -151,6 +151,21 @@ def _constant_q_params(nets, key, obs, goal, loss):
     params = init_params(nets, key, obs, goal, loss)
     zero_sa = jax.tree.map(jnp.zeros_like, params.sa)
     return params.replace(sa=zero_sa)
+
+
+@pytest.mark.parametrize("hidden", [(32,), (48, 16)])
+def test_phi_of_every_action_is_phi_of_each_one_hot(hidden):
+    nets = make_nets(NetworkConfig(critic_hidden=hidden, actor_hidden=(8,), repr_dim=5), DiscreteActions(4))
+    feat = jax.random.normal(jax.random.key(0), (7, 6))  # f32[B, F]
+    sa = nets.sa.init(jax.random.key(1), feat, jnp.zeros((7, 4)))
+    sa = jax.tree.map(lambda x: x + 0.1 * jax.random.normal(jax.random.key(2), x.shape), sa)  # nonzero biases
+    got = every_discrete_action(nets.sa, sa, feat, 4)  # f32[B, n, K]
+    one_hot = jnp.broadcast_to(jnp.eye(4)[None], (7, 4, 4))
+    want = nets.sa.apply(sa, jnp.broadcast_to(feat[:, None], (7, 4, 6)), one_hot)
+    assert got.shape == (7, 4, 5)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="first layer takes 10 inputs"):
+        every_discrete_action(nets.sa, sa, feat, 3)
 
 
 def test_free_bits_kl_moves_down_only_above_the_bound():

@@ -19,6 +19,7 @@ from learn.crl.networks import (
     Nets,
     action_features,
     energy,
+    every_discrete_action,
     goal_features,
     head,
     pairwise_energy,
@@ -103,13 +104,10 @@ def kl_to_uniform(logits: jax.Array) -> jax.Array:
 def q_all_actions(nets: Nets, params: CRLParams, feat: jax.Array, goal_feat: jax.Array,
                   critic_head: int = 0) -> jax.Array:  # fmt: skip
     """``f32[B, n]`` critic logits ``Q(s, a, g)`` of every discrete action, from observation features
-    ``f32[B, F]`` and goal features ``f32[B, G]`` (so the CNN runs once per observation, not once per action),
+    ``f32[B, F]`` and goal features ``f32[B, G]`` (so the CNN, and phi's first-layer product over the features, run
+    once per observation, not once per action: :func:`learn.crl.networks.every_discrete_action`),
     by the critic's embedding ``critic_head``."""
-    n = nets.actions.n
-    onehots = jnp.eye(n, dtype=jnp.float32)  # f32[n, n]
-    feat_n = jnp.broadcast_to(feat[:, None], (feat.shape[0], n, feat.shape[-1]))  # f32[B, n, F]
-    acts = jnp.broadcast_to(onehots[None], (feat.shape[0], n, n))  # f32[B, n, n]
-    phi = head(nets, nets.sa.apply(params.sa, feat_n, acts), critic_head)  # f32[B, n, K]
+    phi = head(nets, every_discrete_action(nets.sa, params.sa, feat, nets.actions.n), critic_head)  # f32[B, n, K]
     psi = head(nets, nets.goal.apply(params.goal, goal_feat), critic_head)  # f32[B, K]
     return energy(phi, psi[:, None, :], nets.energy)
 

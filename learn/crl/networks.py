@@ -64,6 +64,23 @@ class GoalEncoder(nn.Module):
         return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim * critic_heads(self.config),))(goal)
 
 
+def every_discrete_action(sa: StateActionEncoder, sa_params, features: jax.Array, n: int) -> jax.Array:
+    """``phi`` of ``features: f32[B, F]`` with each of ``n`` discrete actions, ``f32[B, n, H * K]``: what
+    ``sa.apply(sa_params, features[:, None], one_hot(arange(n)))`` gives (to float rounding), with the first layer's
+    product over the features done once per row instead of once per action (the one-hot part of that product is
+    a row of the kernel). Forward only: for the actor's ``Q`` of every action."""
+    layers = sa_params["params"]["MLP_0"]  # Dense_0 ... Dense_{L-1}, ReLU between (StateActionEncoder's MLP)
+    kernel, bias = layers["Dense_0"]["kernel"], layers["Dense_0"]["bias"]  # f32[F + n, W], f32[W]
+    f = features.shape[-1]
+    if kernel.shape[0] != f + n:
+        raise ValueError(f"phi's first layer takes {kernel.shape[0]} inputs, not {f} features + {n} actions")
+    x = (features @ kernel[:f] + bias)[:, None, :] + kernel[f:][None]  # f32[B, n, W]
+    for i in range(1, len(layers)):
+        dense = layers[f"Dense_{i}"]
+        x = jax.nn.relu(x) @ dense["kernel"] + dense["bias"]
+    return x
+
+
 def head(nets: Nets, x: jax.Array, index: int) -> jax.Array:
     """Embedding ``index`` (0: concrete goals, 1: abstract, with ``abstract_head``) ``f32[..., K]`` of ``phi`` or
     ``psi`` output ``x: f32[..., H * K]``."""

@@ -202,14 +202,19 @@ class Trainer:
         ids when the goal space trains jointly)."""
         cfg = self.config
 
+        keep_obs_feats = self.cache_features and self.nets.state_latent
+
         def record(env_state, action, nxt):
             stored = action if self.discrete else unscale_action(self.spec.actions, action)
             done = nxt.terminated | nxt.truncated  # bool[E]
             at_goal = done & (nxt.reward > 0)  # an episode ending at its goal (FetchPush never terminates)
             ids = self.observation_ids(nxt) if self.train_goals else None
-            return env_state.obs, stored, nxt.final_obs, done, at_goal, ids
+            # s_t's features in the step that acted on it: where the space's single goal is its features (the
+            # lattice), XLA computes them once for acting and for the buffer
+            obs_feats = self.goal_space.features(state.goal_params, env_state.obs) if keep_obs_feats else None
+            return env_state.obs, stored, nxt.final_obs, done, at_goal, ids, obs_feats
 
-        env_state, (obs, stored, next_obs, done, at_goal, ids) = rollout(
+        env_state, (obs, stored, next_obs, done, at_goal, ids, obs_feats) = rollout(
             self.stepper, self.explore_policy(state), key, cfg.steps_per_update, state.env_state, record)
         if self.train_goals and ids is None:
             ids = self.temporal_ids(state.updates)
@@ -217,9 +222,6 @@ class Trainer:
         ended = done.astype(jnp.int32)  # int32[T, E]
         episode = state.episode_id[None] + jnp.cumsum(ended, axis=0) - ended
         feats = self.goal_space.features(state.goal_params, next_obs) if self.cache_features else None  # [T, E, F]
-        obs_feats = None
-        if self.cache_features and self.nets.state_latent:
-            obs_feats = self.goal_space.features(state.goal_params, obs)  # f32[T, E, F]
         buffer = self.dp.columns(rb.insert(state.buffer, obs, stored, next_obs, episode, ids, feats, obs_feats))
         stats = {"episodes": jnp.sum(done), "successes": jnp.sum(at_goal)}  # episodes ending at their goal
         return state.replace(env_state=env_state, episode_id=episode[-1] + ended[-1], buffer=buffer), stats
