@@ -70,6 +70,8 @@ def every_discrete_action(sa: StateActionEncoder, sa_params, features: jax.Array
     product over the features done once per row instead of once per action (the one-hot part of that product is
     a row of the kernel). Forward only: for the actor's ``Q`` of every action."""
     layers = sa_params["params"]["MLP_0"]  # Dense_0 ... Dense_{L-1}, ReLU between (StateActionEncoder's MLP)
+    if len(layers) != len(sa.config.critic_hidden) + 1:
+        raise ValueError(f"phi has {len(layers)} layers, its config {len(sa.config.critic_hidden) + 1}")
     kernel, bias = layers["Dense_0"]["kernel"], layers["Dense_0"]["bias"]  # f32[F + n, W], f32[W]
     f = features.shape[-1]
     if kernel.shape[0] != f + n:
