@@ -3,7 +3,7 @@
 XLA on the CPU allocates each call's large temporaries afresh, and glibc serves them with a new ``mmap`` that the
 kernel fills 4 KiB page by page: about 32,000 minor page faults per call of the Nature CNN's gradient at batch
 384. With ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` glibc asks for transparent huge pages on those mappings
-(``madvise``), the faults fall to a few hundred, and the CNN's forward + backward runs 1.7x faster; memory still
+(``madvise``), the faults fall to a few hundred, and the CNN's forward + backward runs 1.65x faster; memory still
 goes back to the OS (``docs/architecture.md`` has the measurements and the alternatives weighed). The tunable is
 read when a process starts, so a command started without it starts again with it:
 
