@@ -39,7 +39,7 @@ import jax
 
 import envs
 from learn.cli import check_writable_file
-from learn.crl import make_train, preset
+from learn.crl import preset
 from learn.crl.config import GOAL_MODES
 from learn.crl.sharding import host_device_flags, make_mesh
 from learn.crl.train import Trainer
@@ -58,10 +58,10 @@ def goal_space_for(config, goal_space: str):
 def bench_update(config, repeats: int = 3, devices: int = 0, goal_space: str = "lattice") -> dict:
     """Best-of-``repeats`` throughput of one ``update`` call for ``config`` (``devices > 0``: data-parallel over
     that many devices; 0: the single-device program)."""
-    space = goal_space_for(config, goal_space)
-    init, update = make_train(config, space, mesh=make_mesh(devices) if devices else None)
+    trainer = Trainer(config, goal_space_for(config, goal_space), mesh=make_mesh(devices) if devices else None)
+    init, update = trainer.make_init(), trainer.make_update()  # what learn.crl.make_train returns
     state = init(jax.random.key(0))
-    flops = None if devices else update_flops(config, space, state)
+    flops = None if devices else update_flops(trainer, state)
     state, metrics = update(state)  # compile, and fill the buffer a little
     jax.block_until_ready(metrics)
     best = float("inf")
@@ -86,10 +86,9 @@ def bench_update(config, repeats: int = 3, devices: int = 0, goal_space: str = "
     }
 
 
-def update_flops(config, goal_space, state) -> float | None:
-    """XLA's count of the floating-point operations of one update (collect ``steps_per_update`` env steps, one SGD
-    step) of the single-device program, or ``None`` where the backend gives none."""
-    trainer = Trainer(config, goal_space)
+def update_flops(trainer: Trainer, state) -> float | None:
+    """XLA's count of the floating-point operations of one update of ``trainer`` (collect ``steps_per_update`` env
+    steps, one SGD step) as a single-device program, or ``None`` where the backend gives none."""
     cost = jax.jit(trainer.one).lower(state).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, list | tuple) else cost
     return (cost or {}).get("flops")
