@@ -3,8 +3,9 @@
 
 Plays ``--episodes`` episodes of the original goal-reaching task (start and goal drawn by the env) with the agent
 sampling its policy and again taking its mode, and reports success by the shortest-path distance from start to
-goal (in moves), by the goal's room, by whether the path crosses a passage, and how often a failed episode was
-stuck (visited at most a few cells) or wandered. Positions and the map are the evaluation's, never the agent's.
+goal (in moves), by the goal's room, by the start's and the goal's rooms, within a room or across rooms, and how
+often a failed episode was stuck (visited at most a few cells) or wandered. Positions and the map are the
+evaluation's, never the agent's.
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ def play(env, agent, key, steps: int) -> dict:
         return nxt.reward > 0, nxt.terminated | nxt.truncated, env.cell_index(nxt.final_pos)
 
     first = env.reset(key)
-    _, (reached, done, cells) = jax.jit(lambda k: rollout(env, agent.policy(), k, steps, first, record))(key)
+    # The agent (its parameters) is an argument, not a closed-over constant (docs/architecture.md).
+    run = jax.jit(lambda a, k, s: rollout(env, a.policy(), k, steps, s, record))
+    _, (reached, done, cells) = run(agent, key, first)
     ended = jnp.cumsum(done, axis=0) - done > 0  # an earlier step ended the first episode
     success = jnp.any(reached & ~ended, axis=0)
     live = np.asarray(~ended)  # bool[T, E]: steps of the first episode
@@ -58,6 +61,13 @@ def breakdown(env, result: dict) -> dict:
         sel = rooms[result["goal"]] == room
         name = names.get(room, "passage/other")
         out["by_goal_room"][name] = {"n": int(sel.sum()), "success": float(success[sel].mean())}
+    out["by_room_pair"] = {}  # "start room -> goal room": how often, and how often reached
+    for a in sorted(set(rooms[result["start"]].tolist())):
+        for b in sorted(set(rooms[result["goal"]].tolist())):
+            sel = (rooms[result["start"]] == a) & (rooms[result["goal"]] == b)
+            if sel.any():
+                key = f"{names.get(a, 'passage/other')} -> {names.get(b, 'passage/other')}"
+                out["by_room_pair"][key] = {"n": int(sel.sum()), "success": float(success[sel].mean())}
     same = rooms[result["start"]] == rooms[result["goal"]]
     out["same_room"] = {"n": int(same.sum()), "success": float(success[same].mean()) if same.any() else None}
     out["other_room"] = {"n": int((~same).sum()), "success": float(success[~same].mean()) if (~same).any() else None}

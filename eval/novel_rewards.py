@@ -106,9 +106,17 @@ def adapt_each(agent: Agent, env_config, reward_names, key, config: NovelRewardC
     _, evaluation = episode_runner(env_config, config.eval_episodes, config.episode_length, space)
     enc_config = RewardEncodingConfig(method=method, steps=config.generator_steps,
                                       negative_feedback=config.negative_feedback)  # fmt: skip
-    encoder = jax.jit(lambda goals, r, valid, k, init: encode_reward(space, space_params, goals, r, k, enc_config,
-                                                                     init=init, valid=valid))  # fmt: skip
-    to_goals = jax.jit(lambda obs: space.encode_single(space_params, obs))
+    # The goal space's parameters go in as arguments, never as closed-over constants (docs/architecture.md).
+    encode = jax.jit(lambda p, goals, r, valid, k, init: encode_reward(space, p, goals, r, k, enc_config,
+                                                                       init=init, valid=valid))  # fmt: skip
+    encode_single = jax.jit(space.encode_single)
+
+    def encoder(goals, r, valid, k, init):
+        return encode(space_params, goals, r, valid, k, init)
+
+    def to_goals(obs):
+        return encode_single(space_params, obs)
+
     all_names = list(env.rewards)
     per_round = config.num_envs * config.episode_length
     rounds = config.budget // per_round

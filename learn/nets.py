@@ -20,17 +20,19 @@ IMPLS = ("auto", "matmul", "conv")
 
 
 class MLP(nn.Module):
-    """Dense layers with ReLU between them (none after the last). ``features`` lists every layer's width."""
+    """Dense layers with ReLU between them (none after the last). ``features`` lists every layer's width;
+    ``layer_norm`` puts a LayerNorm between each hidden layer's product and its ReLU."""
 
     features: Sequence[int]
     activate_last: bool = False
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, width in enumerate(self.features):
             x = nn.Dense(width)(x)
             if i < len(self.features) - 1 or self.activate_last:
-                x = nn.relu(x)
+                x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
         return x
 
 

@@ -153,9 +153,10 @@ def _constant_q_params(nets, key, obs, goal, loss):
     return params.replace(sa=zero_sa)
 
 
-@pytest.mark.parametrize("hidden", [(32,), (48, 16)])
-def test_phi_of_every_action_is_phi_of_each_one_hot(hidden):
-    nets = make_nets(NetworkConfig(critic_hidden=hidden, actor_hidden=(8,), repr_dim=5), DiscreteActions(4))
+@pytest.mark.parametrize("hidden, layer_norm", [((32,), False), ((48, 16), False), ((48, 16), True)])
+def test_phi_of_every_action_is_phi_of_each_one_hot(hidden, layer_norm):
+    config = NetworkConfig(critic_hidden=hidden, actor_hidden=(8,), repr_dim=5, layer_norm=layer_norm)
+    nets = make_nets(config, DiscreteActions(4))
     feat = jax.random.normal(jax.random.key(0), (7, 6))  # f32[B, F]
     sa = nets.sa.init(jax.random.key(1), feat, jnp.zeros((7, 4)))
     sa = jax.tree.map(lambda x: x + 0.1 * jax.random.normal(jax.random.key(2), x.shape), sa)  # nonzero biases
@@ -186,10 +187,12 @@ def test_free_bits_kl_moves_down_only_above_the_bound():
     assert kl0 > 1.2
     tx = optax.adam(3e-3)
     opt = tx.init(actor)
-    step = jax.jit(lambda a, o: tx.update(
-        jax.grad(lambda a: actor_loss(nets, a, params, obs, goal, None, loss)[0])(a), o, a))
+    # The critic's parameters and the batch are arguments, not closed-over constants: jaxlib 0.10.2's CPU
+    # executables sometimes compute NaN from embedded constants (docs/architecture.md, "Closed-over arrays").
+    step = jax.jit(lambda a, o, p, s, g: tx.update(
+        jax.grad(lambda a: actor_loss(nets, a, p, s, g, None, loss)[0])(a), o, a))
     for _ in range(300):
-        updates, opt = step(actor, opt)
+        updates, opt = step(actor, opt, params, obs, goal)
         actor = optax.apply_updates(actor, updates)
     assert kl(actor) < min(kl0 - 0.15, 1.1)
     assert kl(actor) > 0.85  # it stops near the bound instead of going to uniform

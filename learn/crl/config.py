@@ -46,6 +46,8 @@ class NetworkConfig:
     """Critic logits: ``phi . psi`` (Eysenbach et al. 2022) or ``-|phi - psi|`` (Zheng et al. 2024)."""
     image_features: int = 256
     """Nature-CNN features for image observations."""
+    layer_norm: bool = False
+    """A LayerNorm before every hidden ReLU of ``phi``, ``psi`` and the actor (as JaxGCRL's ``use_ln``)."""
     latent_goal_norm: bool = True
     """Standardise latent goals per dimension by running statistics of the training batches before ``psi`` and
     the actor (a goal space's latents are large and offset: unnormalised, the agent barely learns from them)."""

@@ -51,7 +51,8 @@ class StateActionEncoder(nn.Module):
     @nn.compact
     def __call__(self, features: jax.Array, action: jax.Array) -> jax.Array:
         x = jnp.concatenate([features, action.astype(jnp.float32)], axis=-1)
-        return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim * critic_heads(self.config),))(x)
+        widths = tuple(self.config.critic_hidden) + (self.config.repr_dim * critic_heads(self.config),)
+        return MLP(widths, layer_norm=self.config.layer_norm)(x)
 
 
 class GoalEncoder(nn.Module):
@@ -61,7 +62,8 @@ class GoalEncoder(nn.Module):
 
     @nn.compact
     def __call__(self, goal: jax.Array) -> jax.Array:
-        return MLP(tuple(self.config.critic_hidden) + (self.config.repr_dim * critic_heads(self.config),))(goal)
+        widths = tuple(self.config.critic_hidden) + (self.config.repr_dim * critic_heads(self.config),)
+        return MLP(widths, layer_norm=self.config.layer_norm)(goal)
 
 
 def every_discrete_action(sa: StateActionEncoder, sa_params, features: jax.Array, n: int) -> jax.Array:
@@ -69,15 +71,19 @@ def every_discrete_action(sa: StateActionEncoder, sa_params, features: jax.Array
     ``sa.apply(sa_params, features[:, None], one_hot(arange(n)))`` gives (to float rounding), with the first layer's
     product over the features done once per row instead of once per action (the one-hot part of that product is
     a row of the kernel). Forward only: for the actor's ``Q`` of every action."""
-    layers = sa_params["params"]["MLP_0"]  # Dense_0 ... Dense_{L-1}, ReLU between (StateActionEncoder's MLP)
-    if len(layers) != len(sa.config.critic_hidden) + 1:
-        raise ValueError(f"phi has {len(layers)} layers, its config {len(sa.config.critic_hidden) + 1}")
+    layers = sa_params["params"]["MLP_0"]  # Dense_0 ... Dense_{L-1} (LayerNorm_0 ... ), ReLU between
+    depth = len(sa.config.critic_hidden) + 1
+    dense_layers = sum(name.startswith("Dense_") for name in layers)
+    if dense_layers != depth:
+        raise ValueError(f"phi has {dense_layers} layers, its config {depth}")
     kernel, bias = layers["Dense_0"]["kernel"], layers["Dense_0"]["bias"]  # f32[F + n, W], f32[W]
     f = features.shape[-1]
     if kernel.shape[0] != f + n:
         raise ValueError(f"phi's first layer takes {kernel.shape[0]} inputs, not {f} features + {n} actions")
     x = (features @ kernel[:f] + bias)[:, None, :] + kernel[f:][None]  # f32[B, n, W]
-    for i in range(1, len(layers)):
+    for i in range(1, depth):
+        if sa.config.layer_norm:
+            x = nn.LayerNorm().apply({"params": layers[f"LayerNorm_{i - 1}"]}, x)
         dense = layers[f"Dense_{i}"]
         x = jax.nn.relu(x) @ dense["kernel"] + dense["bias"]
     return x
@@ -107,7 +113,7 @@ class Actor(nn.Module):
     def __call__(self, features: jax.Array, goal: jax.Array):
         x = jnp.concatenate([features, goal], axis=-1)
         width = self.num_outputs if self.discrete else 2 * self.num_outputs
-        out = MLP(tuple(self.config.actor_hidden) + (width,))(x)
+        out = MLP(tuple(self.config.actor_hidden) + (width,), layer_norm=self.config.layer_norm)(x)
         if self.discrete:
             return out
         mean, log_std = jnp.split(out, 2, axis=-1)
