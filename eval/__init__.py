@@ -1,4 +1,3 @@
-# A `python -m` command of this package starts again with glibc's huge pages (learn/host.py); imports do not.
-from learn.host import restart_with_hugepages
-
-restart_with_hugepages()
+# A `python -m` command of this package starts again with glibc's huge pages: importing `learn` does it
+# (learn/__init__.py, learn/host.py: PACKAGES), before any module of this package imports jax; imports do not.
+import learn  # noqa: F401

@@ -7,8 +7,8 @@ kernel fills 4 KiB page by page: about 32,000 minor page faults per call of the 
 goes back to the OS (``docs/architecture.md`` has the measurements and the alternatives weighed). The tunable is
 read when a process starts, so a command started without it starts again with it:
 
-- :func:`restart_with_hugepages` (called by the ``learn``, ``eval`` and ``bench`` packages when they are
-  imported) replaces the process by the same command line with the tunable set, once, and only when the process
+- :func:`restart_with_hugepages` (called when the ``learn`` package is imported, which ``eval`` and ``bench``
+  import first) replaces the process by the same command line with the tunable set, once, and only when the process
   was started as ``python -m <one of their modules>``: a library import (a notebook, pytest, a user's script) is
   never restarted. ``C2A_HUGEPAGES=0`` keeps the default allocator; a ``GLIBC_TUNABLES`` that already names
   ``glibc.malloc.hugetlb`` is left as it is.
