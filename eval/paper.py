@@ -22,7 +22,9 @@ this project's 2-core CPU (its budgets are in ``PRESETS`` and the README), ``--p
 (A.3-A.4: for a GPU), ``--preset toy`` checks the pipeline in minutes; ``--until STAGE`` stops after that stage
 (a later call goes on from there); ``--seeds``, ``--goal-updates`` (one number
 for every learned space) and ``--pretrain-env-steps`` change the preset's budgets (recorded in ``paper_run.json``);
-FetchPush runs on the ``workspace`` camera unless ``--camera crl`` (``PAPER_ENV_FIELDS``).
+FetchPush runs on the ``workspace`` camera unless ``--camera crl`` (``PAPER_ENV_FIELDS``); ``--layer-norm`` /
+``--no-layer-norm`` and ``--explore-epsilon`` set every agent's LayerNorm and collection exploration (the ``cpu``
+preset's GridWorld agents have the LayerNorm and explore with 0.5: ``learn.crl.config.CPU_SMALL_TUNED``).
 The JSON of reward encoding is
 ``{"<reward>": {"category": ..., "lattice": auc, "paper": auc, "observational": auc, "labels": ...}}``.
 """
@@ -137,6 +139,21 @@ def make_preset(env_name: str, name: str) -> PaperRunConfig:
                               novel=NovelRewardConfig(budget=40, episode_length=5, num_envs=8, eval_episodes=8,
                                                       generator_steps=5))  # fmt: skip
     raise ValueError(f"unknown preset {name!r}; valid choices: 'cpu', 'paper', 'toy'")
+
+
+def with_agents(config: PaperRunConfig, layer_norm: bool | None = None,
+                explore_epsilon: float | None = None) -> PaperRunConfig:
+    """``config`` whose agents have ``NetworkConfig.layer_norm`` (a LayerNorm before every hidden ReLU of ``phi``,
+    ``psi`` and the actor) and ``CRLConfig.explore_epsilon`` (collection's random-action probability) as given
+    (``None``: the preset's, kept). Every agent of the run gets the same."""
+    crl = config.crl or preset(type(config.env).name)
+    if layer_norm is not None:
+        crl = dataclasses.replace(crl, network=dataclasses.replace(crl.network, layer_norm=bool(layer_norm)))
+    if explore_epsilon is not None:
+        if not 0.0 <= explore_epsilon <= 1.0:
+            raise ValueError(f"--explore-epsilon must be in [0, 1], got {explore_epsilon!r}")
+        crl = dataclasses.replace(crl, explore_epsilon=float(explore_epsilon))
+    return config if crl == config.crl else dataclasses.replace(config, crl=crl)
 
 
 def with_camera(config: PaperRunConfig, camera: str | None) -> PaperRunConfig:
@@ -338,6 +355,12 @@ def main(argv=None) -> dict:
                         help="env steps of every agent's pretraining (default: the preset's)")
     parser.add_argument("--camera", choices=("workspace", "crl"), default=None,
                         help="fetchpush only: the image camera (default: the preset's, workspace)")
+    parser.add_argument("--layer-norm", action=argparse.BooleanOptionalAction, default=None,
+                        help="every agent's networks with (or without) a LayerNorm before each hidden ReLU "
+                             "(default: the preset's: with on GridWorld's cpu preset, else without)")
+    parser.add_argument("--explore-epsilon", type=float, default=None,
+                        help="every agent's probability of a random action in collection (default: the preset's: "
+                             "0.5 on GridWorld's cpu preset)")
     parser.add_argument("--until", choices=STAGES, default=None,
                         help="stop after this stage (a later call without it goes on from there)")
     args = parser.parse_args(argv)
@@ -345,7 +368,7 @@ def main(argv=None) -> dict:
     def run():
         config = with_budgets(make_preset(args.env, args.preset), args.seeds, args.goal_updates,
                               args.pretrain_env_steps)
-        config = with_camera(config, args.camera)
+        config = with_agents(with_camera(config, args.camera), args.layer_norm, args.explore_epsilon)
         out = args.out or Path("runs/paper") / args.env
         return PaperRun(config, out).run(until=args.until)
 

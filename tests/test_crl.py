@@ -327,6 +327,32 @@ def test_presets_turn_the_state_latent_on_and_older_records_read_without_it():
         "network.state_latent"]
 
 
+def test_gridworlds_default_agent_is_tuned_and_earlier_runs_are_refused_not_mixed():
+    """GridWorld's ``cpu-small`` preset (the default command's) puts a LayerNorm in the agent's networks and
+    explores half of the time; no other preset or env changes; a run recorded with the earlier default differs
+    from the new one in exactly those fields (so ``--resume`` with the new default refuses it instead of loading
+    parameters of other networks)."""
+    from learn.crl.config import CPU_SMALL_TUNED
+    from learn.records import config_differences, config_record
+
+    assert CPU_SMALL_TUNED == {"gridworld": {"network.layer_norm": True, "explore_epsilon": 0.5}}
+    grid = preset("gridworld")
+    assert grid.network.layer_norm is True and grid.explore_epsilon == 0.5
+    default = CRLConfig()
+    for env in ("maze", "fetchpush"):
+        config = preset(env)
+        assert (config.network.layer_norm, config.explore_epsilon) == (False, default.explore_epsilon)
+    assert not any(preset(env, name).network.layer_norm for env in ("gridworld", "maze", "fetchpush")
+                   for name in ("tiny", "paper", "gpu"))  # fmt: skip
+    assert preset("gridworld", "paper").explore_epsilon == 0.0 and preset("gridworld", "tiny").explore_epsilon == 0.0
+    earlier = dataclasses.replace(grid, explore_epsilon=default.explore_epsilon,
+                                  network=dataclasses.replace(grid.network, layer_norm=False))  # fmt: skip
+    record = config_record(earlier)
+    assert sorted(config_differences(record, grid)) == ["explore_epsilon", "network.layer_norm"]
+    del record["network"]["layer_norm"]  # a run recorded before the field existed
+    assert sorted(config_differences(record, grid)) == ["explore_epsilon", "network.layer_norm"]
+
+
 @pytest.mark.parametrize("env, goals", [("maze", "observational"), ("fetchpush", "latent_sequence")])
 def test_crl_runs_on_image_and_continuous_envs(env, goals):
     """The maze: images through one shared CNN, discrete actions; FetchPush (state): continuous actions with the

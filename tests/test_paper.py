@@ -12,7 +12,8 @@ import pytest
 import envs
 from eval.criteria import CRITERIA
 from eval.goal_eval import PROBE_MAX_DIM
-from eval.paper import STAGES, PaperRun, make_preset, with_budgets, with_camera
+from eval.paper import STAGES, PaperRun, make_preset, with_agents, with_budgets, with_camera
+from learn.records import config_record, write_record
 
 
 def run_toy(env_name: str, out, **changes) -> dict:
@@ -117,6 +118,26 @@ def test_fetchpush_runs_on_one_camera_everywhere():
         assert with_camera(config, None) == config
     with pytest.raises(ValueError, match="fetchpush only"):
         with_camera(make_preset("maze", "cpu"), "crl")
+
+
+def test_agent_flags_set_every_agent_and_are_recorded(tmp_path):
+    """``--layer-norm`` and ``--explore-epsilon`` change every agent of the run (one CRL config for all of them) and
+    nothing else, refuse an impossible probability, and are part of the recorded config: a folder of a run
+    without them refuses one with them."""
+    tuned = make_preset("gridworld", "cpu").crl  # learn.crl.config.CPU_SMALL_TUNED
+    assert (tuned.network.layer_norm, tuned.explore_epsilon) == (True, 0.5)
+    base = make_preset("maze", "cpu")
+    assert base.crl.network.layer_norm is False and with_agents(base) == base
+    config = with_agents(base, layer_norm=True, explore_epsilon=0.3)
+    assert (config.crl.network.layer_norm, config.crl.explore_epsilon) == (True, 0.3)
+    assert dataclasses.replace(config, crl=base.crl) == base
+    assert with_agents(config, layer_norm=False, explore_epsilon=base.crl.explore_epsilon) == base
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="--explore-epsilon must be in"):
+            with_agents(base, explore_epsilon=bad)
+    write_record(tmp_path / "paper_run.json", config_record(base))
+    with pytest.raises(ValueError, match="another config.*layer_norm"):
+        PaperRun(with_agents(base, layer_norm=True), tmp_path, log=lambda _: None).run()
 
 
 def test_the_demos_goal_model_runs_are_valid_configs(tmp_path):

@@ -276,6 +276,27 @@ PRESET_NAMES = ("cpu-small", "tiny", "paper", "gpu")
 """``cpu-small`` (the default: fits a 2-core CPU; the demo's), ``tiny`` (tests), ``paper`` (A.3-A.4 sizes) and
 ``gpu`` (thousands of batched envs). Their run budgets are in ``PRESET_BUDGETS``."""
 
+CPU_SMALL_TUNED: dict[str, dict[str, object]] = {
+    "gridworld": {"network.layer_norm": True, "explore_epsilon": 0.5},
+}
+"""Per env, the fields its ``cpu-small`` agents take other than the config's defaults (``network.`` names a
+``NetworkConfig`` field), each measured there. GridWorld: a LayerNorm before every hidden ReLU and a random action
+half of the time in collection lifted goal success at 1.28M env steps (three seeds, README: "The LayerNorm at the
+pipeline's budget") and within 300 s ("More exploration"). On the other envs and presets they are unmeasured, and
+not changed."""
+
+
+def _tuned(config: CRLConfig, env_name: str) -> CRLConfig:
+    """``config`` with ``CPU_SMALL_TUNED[env_name]``'s fields set."""
+    for name, value in CPU_SMALL_TUNED.get(env_name, {}).items():
+        if name.startswith("network."):
+            network = dataclasses.replace(config.network, **{name.removeprefix("network."): value})
+            config = dataclasses.replace(config, network=network)
+        else:
+            config = dataclasses.replace(config, **{name: value})
+    return config
+
+
 PRESET_BUDGETS: dict[str, dict[str, float]] = {
     "cpu-small": {"total_env_steps": 20_000_000, "max_wall_s": 600.0},
     "tiny": {"total_env_steps": 20_000, "max_wall_s": 60.0},
@@ -299,7 +320,7 @@ def _sized(env_name: str, name: str) -> CRLConfig:
       steps: success per update is the same with 16, and 4 leaves more of the 2 cores to them, 16k updates in
       240 s instead of 12k); image observations: 16 envs, batch 128 and one shared CNN, 16 steps per update with
       discrete actions (cheap renders), 4 with continuous ones (physics is the cost), a ring of 512 (episodes
-      over 64 steps) or 256 rows;
+      over 64 steps) or 256 rows; then each env's ``CPU_SMALL_TUNED`` fields (GridWorld's);
     - ``tiny``: the env's smallest config (``envs.TINY``) and small nets;
     - ``paper`` (A.3-A.4: 256 envs, batch 2048 or 128 for images) and ``gpu`` (2048 envs).
     """
@@ -316,10 +337,10 @@ def _sized(env_name: str, name: str) -> CRLConfig:
                          optim=_SLOW_LR)
     if name == "cpu-small":
         if not image:
-            return CRLConfig(env=env, steps_per_update=4)
-        return CRLConfig(env=env, num_envs=16, steps_per_update=4 if continuous else 16, batch_size=128,
-                         buffer_capacity=512 if env.episode_length > 64 else 256, updates_per_chunk=20,
-                         goal_batch_size=32, goal_traj_len=16)
+            return _tuned(CRLConfig(env=env, steps_per_update=4), env_name)
+        return _tuned(CRLConfig(env=env, num_envs=16, steps_per_update=4 if continuous else 16, batch_size=128,
+                                buffer_capacity=512 if env.episode_length > 64 else 256, updates_per_chunk=20,
+                                goal_batch_size=32, goal_traj_len=16), env_name)  # fmt: skip
     tiny = envs.tiny_config(env_name)
     if continuous:
         return CRLConfig(env=tiny, num_envs=8, steps_per_update=4, batch_size=32, buffer_capacity=128,
