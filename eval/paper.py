@@ -146,6 +146,8 @@ def with_agents(config: PaperRunConfig, layer_norm: bool | None = None,
     """``config`` whose agents have ``NetworkConfig.layer_norm`` (a LayerNorm before every hidden ReLU of ``phi``,
     ``psi`` and the actor) and ``CRLConfig.explore_epsilon`` (collection's random-action probability) as given
     (``None``: the preset's, kept). Every agent of the run gets the same."""
+    if layer_norm is None and explore_epsilon is None:
+        return config
     crl = config.crl or preset(type(config.env).name)
     if layer_norm is not None:
         crl = dataclasses.replace(crl, network=dataclasses.replace(crl.network, layer_norm=bool(layer_norm)))
@@ -153,7 +155,7 @@ def with_agents(config: PaperRunConfig, layer_norm: bool | None = None,
         if not 0.0 <= explore_epsilon <= 1.0:
             raise ValueError(f"--explore-epsilon must be in [0, 1], got {explore_epsilon!r}")
         crl = dataclasses.replace(crl, explore_epsilon=float(explore_epsilon))
-    return config if crl == config.crl else dataclasses.replace(config, crl=crl)
+    return dataclasses.replace(config, crl=crl)
 
 
 def with_camera(config: PaperRunConfig, camera: str | None) -> PaperRunConfig:

@@ -281,9 +281,9 @@ CPU_SMALL_TUNED: dict[str, dict[str, object]] = {
 }
 """Per env, the fields its ``cpu-small`` agents take other than the config's defaults (``network.`` names a
 ``NetworkConfig`` field), each measured there. GridWorld: a LayerNorm before every hidden ReLU and a random action
-half of the time in collection lifted goal success at 1.28M env steps (three seeds, README: "The LayerNorm at the
-pipeline's budget") and within 300 s ("More exploration"). On the other envs and presets they are unmeasured, and
-not changed."""
+half of the time in collection lifted goal success at 1.28M env steps (three seeds; README: "The LayerNorm and more
+exploration at the pipeline's budget") and within 300 s ("More exploration, with the LayerNorm, at 300 s"). On the
+other envs and presets they are unmeasured, and not changed."""
 
 
 def _tuned(config: CRLConfig, env_name: str) -> CRLConfig:
