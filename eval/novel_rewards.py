@@ -27,6 +27,7 @@ from envs.rollout import rollout
 from eval.criteria import episode_criteria
 from learn.crl.agent import Agent
 from learn.goals import RewardEncodingConfig, encode_reward
+from learn.goals.diagnostics import jitted_method
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,7 +110,7 @@ def adapt_each(agent: Agent, env_config, reward_names, key, config: NovelRewardC
     # The goal space's parameters go in as arguments, never as closed-over constants (docs/architecture.md).
     encode = jax.jit(lambda p, goals, r, valid, k, init: encode_reward(space, p, goals, r, k, enc_config,
                                                                        init=init, valid=valid))  # fmt: skip
-    encode_single = jax.jit(space.encode_single)
+    encode_single = jitted_method(space, "encode_single")  # compiled once per space
 
     def encoder(goals, r, valid, k, init):
         return encode(space_params, goals, r, valid, k, init)
