@@ -24,7 +24,7 @@ this project's 2-core CPU (its budgets are in ``PRESETS`` and the README), ``--p
 for every learned space) and ``--pretrain-env-steps`` change the preset's budgets (recorded in ``paper_run.json``);
 FetchPush runs on the ``workspace`` camera unless ``--camera crl`` (``PAPER_ENV_FIELDS``); ``--layer-norm`` /
 ``--no-layer-norm`` and ``--explore-epsilon`` set every agent's LayerNorm and collection exploration (the ``cpu``
-preset's GridWorld agents have the LayerNorm and explore with 0.5: ``learn.crl.config.CPU_SMALL_TUNED``).
+preset's GridWorld agents have the LayerNorm and explore with 0.7: ``learn.crl.config.CPU_SMALL_TUNED``).
 The JSON of reward encoding is
 ``{"<reward>": {"category": ..., "lattice": auc, "paper": auc, "observational": auc, "labels": ...}}``.
 """
@@ -362,7 +362,7 @@ def main(argv=None) -> dict:
                              "(default: the preset's: with on GridWorld's cpu preset, else without)")
     parser.add_argument("--explore-epsilon", type=float, default=None,
                         help="every agent's probability of a random action in collection (default: the preset's: "
-                             "0.5 on GridWorld's cpu preset)")
+                             "0.7 on GridWorld's cpu preset)")
     parser.add_argument("--until", choices=STAGES, default=None,
                         help="stop after this stage (a later call without it goes on from there)")
     args = parser.parse_args(argv)

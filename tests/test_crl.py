@@ -329,15 +329,16 @@ def test_presets_turn_the_state_latent_on_and_older_records_read_without_it():
 
 def test_gridworlds_default_agent_is_tuned_and_earlier_runs_are_refused_not_mixed():
     """GridWorld's ``cpu-small`` preset (the default command's) puts a LayerNorm in the agent's networks and
-    explores half of the time; no other preset or env changes; a run recorded with the earlier default differs
-    from the new one in exactly those fields (so ``--resume`` with the new default refuses it instead of loading
-    parameters of other networks)."""
+    takes a random action in 70% of the collection steps; no other preset or env changes; a run recorded with an
+    earlier default (no LayerNorm and 0.1, or the LayerNorm and 0.5) differs from the new one in exactly the fields
+    that changed (so ``--resume`` with the new default refuses it instead of loading parameters of other networks
+    or going on with another exploration)."""
     from learn.crl.config import CPU_SMALL_TUNED
     from learn.records import config_differences, config_record
 
-    assert CPU_SMALL_TUNED == {"gridworld": {"network.layer_norm": True, "explore_epsilon": 0.5}}
+    assert CPU_SMALL_TUNED == {"gridworld": {"network.layer_norm": True, "explore_epsilon": 0.7}}
     grid = preset("gridworld")
-    assert grid.network.layer_norm is True and grid.explore_epsilon == 0.5
+    assert grid.network.layer_norm is True and grid.explore_epsilon == 0.7
     default = CRLConfig()
     for env in ("maze", "fetchpush"):
         config = preset(env)
@@ -351,6 +352,8 @@ def test_gridworlds_default_agent_is_tuned_and_earlier_runs_are_refused_not_mixe
     assert sorted(config_differences(record, grid)) == ["explore_epsilon", "network.layer_norm"]
     del record["network"]["layer_norm"]  # a run recorded before the field existed
     assert sorted(config_differences(record, grid)) == ["explore_epsilon", "network.layer_norm"]
+    half = config_record(dataclasses.replace(grid, explore_epsilon=0.5))  # the default of commits db9742e-246812a
+    assert config_differences(half, grid) == ["explore_epsilon"]
 
 
 @pytest.mark.parametrize("env, goals", [("maze", "observational"), ("fetchpush", "latent_sequence")])

@@ -125,7 +125,7 @@ def test_agent_flags_set_every_agent_and_are_recorded(tmp_path):
     nothing else, refuse an impossible probability, and are part of the recorded config: a folder of a run
     without them refuses one with them."""
     tuned = make_preset("gridworld", "cpu").crl  # learn.crl.config.CPU_SMALL_TUNED
-    assert (tuned.network.layer_norm, tuned.explore_epsilon) == (True, 0.5)
+    assert (tuned.network.layer_norm, tuned.explore_epsilon) == (True, 0.7)
     base = make_preset("maze", "cpu")
     assert base.crl.network.layer_norm is False and with_agents(base) == base
     config = with_agents(base, layer_norm=True, explore_epsilon=0.3)

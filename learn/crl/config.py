@@ -277,13 +277,13 @@ PRESET_NAMES = ("cpu-small", "tiny", "paper", "gpu")
 ``gpu`` (thousands of batched envs). Their run budgets are in ``PRESET_BUDGETS``."""
 
 CPU_SMALL_TUNED: dict[str, dict[str, object]] = {
-    "gridworld": {"network.layer_norm": True, "explore_epsilon": 0.5},
+    "gridworld": {"network.layer_norm": True, "explore_epsilon": 0.7},
 }
 """Per env, the fields its ``cpu-small`` agents take other than the config's defaults (``network.`` names a
 ``NetworkConfig`` field), each measured there. GridWorld: a LayerNorm before every hidden ReLU and a random action
-half of the time in collection lifted goal success at 1.28M env steps (three seeds; README: "The LayerNorm and more
-exploration at the pipeline's budget") and within 300 s ("More exploration, with the LayerNorm, at 300 s"). On the
-other envs and presets they are unmeasured, and not changed."""
+in 70% of the collection steps lifted goal success at 1.28M env steps (three seeds; README: "The LayerNorm and more
+exploration at the pipeline's budget") and within 300 s, where 0.7 held 0.95 on three seeds and 0.5 did not ("More
+exploration, with the LayerNorm, at 300 s"). On the other envs and presets they are unmeasured, and not changed."""
 
 
 def _tuned(config: CRLConfig, env_name: str) -> CRLConfig:
