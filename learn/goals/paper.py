@@ -26,6 +26,10 @@ from learn.goals.config import PaperConfig
 from learn.goals.pairs import PairSampler
 from learn.nets import MLP, ImageDecoder, ObsEncoder
 
+GRU_BLOCK_ROWS = 128
+"""Rows of a block of the GRU's batched recurrence (``PaperNet.logits_of_gates``): of 32, 64, 128 and 256 rows,
+128 gave the fastest gradient on GridWorld's batches of 256 pairs."""
+
 
 class PaperNet(nn.Module):
     """The networks of the paper's goal model; methods are applied with ``method=``."""
@@ -51,11 +55,70 @@ class PaperNet(nn.Module):
         h = self.encoder(obs.reshape((-1,) + self.obs_shape), rank)
         return h.reshape(lead + (h.shape[-1],))
 
+    def gate_inputs(self, feats):
+        """``f32[..., F] -> f32[..., 3H]``: the GRU's input projections (reset, update, candidate gates, biases
+        included) of each observation's features. They depend on one observation alone, so a batch computes them
+        once per observation and gathers them into its sequences."""
+        cell = self._gru_params()
+        kernel = jnp.concatenate([cell[g]["kernel"] for g in ("ir", "iz", "in")], axis=1)  # f32[F, 3H]
+        bias = jnp.concatenate([cell[g]["bias"] for g in ("ir", "iz", "in")])  # f32[3H]
+        return feats @ kernel + bias
+
+    def logits_of_gates(self, gates, idx, mask):
+        """Categorical logits ``f32[N, C, K]`` of sequences ``idx: int32[N, T]`` into per-observation input
+        projections ``gates: f32[M, 3H]`` (:meth:`gate_inputs`; valid steps first, ``mask: bool[N, T]``):
+        ``nn.GRUCell``'s recurrence from a zero state, the state after each sequence's last valid step read by
+        the head.
+
+        The rows run longest first in blocks of ``GRU_BLOCK_ROWS``, and a block's step is skipped (``lax.cond``)
+        once all of its sequences have ended: batches of pairs are mostly padding (GridWorld's ``y`` average 36
+        of 128 steps), and a padded step leaves the state as it is either way. Each step is rematerialised in the
+        gradient (``jax.checkpoint``): the scan then keeps only the states, not every gate of every block, and
+        the paper space's gradient took 250 instead of 460 ms (GridWorld, batch 256; ``bench.goal_model``)."""
+        cfg = self.config
+        cell = self._gru_params()
+        h_kernel = jnp.concatenate([cell[g]["kernel"] for g in ("hr", "hz", "hn")], axis=1)  # f32[H, 3H]
+        h_bias = jnp.concatenate([jnp.zeros((2 * cfg.gru_size,), h_kernel.dtype), cell["hn"]["bias"]])
+
+        def advance(h, x, valid):  # f32[n, H], f32[n, 3H], bool[n]
+            xr, xz, xn = jnp.split(x, 3, axis=-1)
+            hr, hz, hn = jnp.split(h @ h_kernel + h_bias, 3, axis=-1)
+            r = jax.nn.sigmoid(xr + hr)
+            z = jax.nn.sigmoid(xz + hz)
+            n = jnp.tanh(xn + r * hn)
+            return jnp.where(valid[:, None], (1.0 - z) * n + z * h, h)
+
+        rows, steps = idx.shape
+        lengths = mask.sum(axis=1)  # int32[N]
+        order = jnp.argsort(-lengths, stable=True)  # longest first
+        xs = gates[idx[order].T]  # f32[T, N, 3H]
+        valid = mask[order].T  # bool[T, N]
+        bounds = [(a, min(a + GRU_BLOCK_ROWS, rows)) for a in range(0, rows, GRU_BLOCK_ROWS)]
+        longest = lengths[order][jnp.array([a for a, _ in bounds])]  # int32[blocks]: each block's longest
+
+        def step(hs, inputs):
+            x, v, t = inputs
+            out = []
+            for i, ((a, b), h) in enumerate(zip(bounds, hs)):
+                out.append(jax.lax.cond(t < longest[i], lambda h, a=a, b=b: advance(h, x[a:b], v[a:b]),
+                                        lambda h: h, h))  # fmt: skip
+            return tuple(out), None
+
+        h0 = tuple(jnp.zeros((b - a, cfg.gru_size), gates.dtype) for a, b in bounds)
+        hs, _ = jax.lax.scan(jax.checkpoint(step), h0, (xs, valid, jnp.arange(steps)))
+        carry = jnp.concatenate(hs)[jnp.argsort(order)]  # f32[N, H] in the rows' own order
+        return self.head(carry).reshape(-1, cfg.num_categoricals, cfg.num_classes)
+
     def logits(self, feats, mask):
         """Categorical logits ``f32[N, C, K]`` of sequences of features ``f32[N, T, F]`` (valid steps first)."""
-        cfg = self.config
-        carry, _ = self.gru(feats, seq_lengths=mask.sum(axis=1).astype(jnp.int32))
-        return self.head(carry).reshape(-1, cfg.num_categoricals, cfg.num_classes)
+        n, t = mask.shape
+        gates = self.gate_inputs(feats.reshape(n * t, -1))
+        return self.logits_of_gates(gates, jnp.arange(n * t).reshape(n, t), mask)
+
+    def _gru_params(self):
+        """The parameters of ``self.gru``'s cell (created by ``nn.RNN(nn.GRUCell)`` at init, so checkpoints and
+        initial values are those of flax's GRU): ``{"ir", "iz", "in", "hr", "hz", "hn": {"kernel", "bias"}}``."""
+        return self.gru.variables["params"]["cell"]
 
     def energy_logit(self, x, y):
         """``f32[...]``: the energy's pre-sigmoid logit for goals ``x, y: f32[..., G]``."""
@@ -65,7 +128,9 @@ class PaperNet(nn.Module):
         return self.decoder(g)
 
     def __call__(self, obs, mask):  # for init: touches every submodule
-        logits = self.logits(self.features(obs), mask)
+        feats = self.features(obs)
+        carry, _ = self.gru(feats, seq_lengths=mask.sum(axis=1).astype(jnp.int32))  # creates the GRU's parameters
+        logits = self.head(carry).reshape(-1, self.config.num_categoricals, self.config.num_classes)
         g = jax.nn.one_hot(jnp.argmax(logits, -1), logits.shape[-1]).reshape(logits.shape[0], -1)
         return self.energy_logit(g, g), self.decode(g)
 
@@ -120,6 +185,9 @@ class PaperGoalSpace(GoalSpace):
     def _code_logits(self, params, feats, mask):
         return self.net.apply(params, feats, mask, method=PaperNet.logits)
 
+    def _gate_logits(self, params, gates, idx, mask):
+        return self.net.apply(params, gates, idx, mask, method=PaperNet.logits_of_gates)
+
     def pool(self, params, feats, mask):
         logits = self._code_logits(params, feats, mask)
         return mode(logits).reshape(logits.shape[0], -1)
@@ -140,13 +208,16 @@ class PaperGoalSpace(GoalSpace):
         return cfg.recon_weight * (step < cfg.warmup_env_steps), cfg.kl_weight * frac
 
     def loss(self, params, traj_obs, traj_ids, key, step):
+        """The BCE of the energy on subset pairs, plus, during the warm-up, the reconstruction of single
+        observations from their codes and the KL of the codes to uniform (A.4). ``loss_recon`` is 0 after the
+        warm-up: not computed there, where its weight ``w_recon`` is 0."""
         cfg = self.config
         k_pairs, k_x, k_y, k_single, k_pick = jax.random.split(key, 5)
         pairs = self.sampler(k_pairs, traj_ids, cfg.batch_size)
         feats = self.features(params, traj_obs)  # f32[B, L, F]: each observation once
-        flat = feats.reshape(-1, feats.shape[-1])
-        logits_x = self._code_logits(params, flat[pairs.x_idx], pairs.x_mask)  # f32[N, C, K]
-        logits_y = self._code_logits(params, flat[pairs.y_idx], pairs.y_mask)
+        flat = self.net.apply(params, feats.reshape(-1, feats.shape[-1]), method=PaperNet.gate_inputs)  # f32[BL, 3H]
+        logits_x = self._gate_logits(params, flat, pairs.x_idx, pairs.x_mask)  # f32[N, C, K]
+        logits_y = self._gate_logits(params, flat, pairs.y_idx, pairs.y_mask)
         n = cfg.batch_size
         gx = straight_through(k_x, logits_x).reshape(n, -1)
         gy = straight_through(k_y, logits_y).reshape(n, -1)
@@ -155,16 +226,21 @@ class PaperGoalSpace(GoalSpace):
 
         # Warm-up: reconstruct single observations from their goals; pull the categoricals towards uniform.
         pick = jax.random.randint(k_pick, (n,), 0, flat.shape[0])
-        single_logits = self._code_logits(params, flat[pick][:, None], jnp.ones((n, 1), bool))
+        single_logits = self._gate_logits(params, flat, pick[:, None], jnp.ones((n, 1), bool))
         g_single = straight_through(k_single, single_logits).reshape(n, -1)
-        target = traj_obs.reshape((-1,) + self.obs_shape)[pick]
-        if target.dtype == jnp.uint8:
-            target = target.astype(jnp.float32) / 255.0
-        recon = jnp.mean(jnp.square(self.net.apply(params, g_single, method=PaperNet.decode) - target))
+        w_recon, w_kl = self.warmup_weights(step)
+
+        def reconstruction():
+            target = traj_obs.reshape((-1,) + self.obs_shape)[pick]
+            if target.dtype == jnp.uint8:
+                target = target.astype(jnp.float32) / 255.0
+            return jnp.mean(jnp.square(self.net.apply(params, g_single, method=PaperNet.decode) - target))
+
+        # Past the warm-up its weight is 0 and so is its gradient: the decoder (most of an image update) is skipped.
+        recon = jax.lax.cond(w_recon > 0, reconstruction, lambda: jnp.float32(0.0))
         all_logits = jnp.concatenate([logits_x, logits_y, single_logits])
         kl = kl_to_uniform(all_logits)
         usage = usage_deficit(all_logits)
-        w_recon, w_kl = self.warmup_weights(step)
         total = bce + w_recon * recon + w_kl * kl + cfg.usage_weight * usage
         metrics = {"loss_bce": bce, "loss_recon": recon, "kl_uniform": kl, "usage_deficit": usage,
                    "w_recon": w_recon, "w_kl": w_kl}  # fmt: skip
