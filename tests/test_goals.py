@@ -189,34 +189,29 @@ def test_paper_codes_are_one_hot_and_straight_through_has_gradients(paper):
     assert max(float(jnp.abs(x).max()) for x in gru) > 0, "no gradient reached the GRU"
 
 
-def test_paper_gru_is_flaxs_gru_in_value_and_gradient():
-    """The paper space's recurrence (input projections once per observation, rows longest first in blocks that
-    stop when their sequences end, each step rematerialised in the gradient) computes ``nn.RNN(nn.GRUCell)``'s
-    state after each sequence's last valid step: the same logits and the same gradient, over more rows than one
-    block holds, with sequences of 1 to ``T`` steps."""
-    import flax.linen as nn
-
-    from learn.goals.paper import GRU_BLOCK_ROWS
-
+def test_paper_gru_of_the_loss_is_flaxs_gru_in_value_and_gradient():
+    """The training loss's recurrence (input projections once per observation, gathered by index; rows longest
+    first in blocks that stop when their sequences end; each step rematerialised in the gradient) computes what
+    ``PaperNet.logits`` (flax's ``nn.RNN(nn.GRUCell)``) computes from the same observations: the same logits and the
+    same gradient, over uneven blocks, with sequences of 1 to ``T`` steps that share observations."""
     config = PaperConfig(hidden=32, gru_size=24, obs_features=16, num_categoricals=4, num_classes=4)
     space = make_goal_space(config, (OBS_DIM,))
     params = space.init(jax.random.key(0))
-    rows, steps = 2 * GRU_BLOCK_ROWS + 5, 9
-    feats = jax.random.normal(jax.random.key(1), (rows, steps, 16))
+    rows, steps, observations = 261, 9, 40
+    feats = jax.random.normal(jax.random.key(1), (observations, 16))  # f32[M, F]
+    idx = jax.random.randint(jax.random.key(4), (rows, steps), 0, observations)  # int32[N, T], repeats included
     lengths = jax.random.randint(jax.random.key(2), (rows,), 1, steps + 1).at[:2].set(jnp.array([1, steps]))
     mask = jnp.arange(steps)[None] < lengths[:, None]
     weights = jax.random.normal(jax.random.key(3), (rows, 4, 4))
 
-    def ours(params):
-        return jnp.sum(weights * space.net.apply(params, feats, mask, method=PaperNet.logits))
+    def of_gates(params):
+        gates = space.net.apply(params, feats, method=PaperNet.gate_inputs)
+        return jnp.sum(weights * space.net.apply(params, gates, idx, mask, method=PaperNet.logits_of_gates))
 
     def flax_gru(params):
-        rnn = nn.RNN(nn.GRUCell(24), return_carry=True)
-        carry, _ = rnn.apply({"params": params["params"]["gru"]}, feats, seq_lengths=lengths)
-        logits = space.net.apply(params, carry, method=lambda net, c: net.head(c)).reshape(rows, 4, 4)
-        return jnp.sum(weights * logits)
+        return jnp.sum(weights * space.net.apply(params, feats[idx], mask, method=PaperNet.logits))
 
-    value, grads = jax.value_and_grad(ours)(params)
+    value, grads = jax.value_and_grad(of_gates)(params)
     expected, expected_grads = jax.value_and_grad(flax_gru)(params)
     np.testing.assert_allclose(value, expected, rtol=1e-5)
     for got, want in zip(jax.tree.leaves(grads), jax.tree.leaves(expected_grads)):

@@ -26,9 +26,9 @@ from learn.goals.config import PaperConfig
 from learn.goals.pairs import PairSampler
 from learn.nets import MLP, ImageDecoder, ObsEncoder
 
-GRU_BLOCK_ROWS = 128
-"""Rows of a block of the GRU's batched recurrence (``PaperNet.logits_of_gates``): of 32, 64, 128 and 256 rows,
-128 gave the fastest gradient on GridWorld's batches of 256 pairs."""
+GRU_BLOCKS = 2
+"""Blocks of rows in the training loss's GRU recurrence (``PaperNet.logits_of_gates``). On GridWorld's batches of
+256 pairs, 8, 4, 2 and 1 blocks gave gradients of 304, 262, 249 and 270 ms."""
 
 
 class PaperNet(nn.Module):
@@ -70,7 +70,7 @@ class PaperNet(nn.Module):
         ``nn.GRUCell``'s recurrence from a zero state, the state after each sequence's last valid step read by
         the head.
 
-        The rows run longest first in blocks of ``GRU_BLOCK_ROWS``, and a block's step is skipped (``lax.cond``)
+        The rows run longest first in ``GRU_BLOCKS`` blocks, and a block's step is skipped (``lax.cond``)
         once all of its sequences have ended: batches of pairs are mostly padding (GridWorld's ``y`` average 36
         of 128 steps), and a padded step leaves the state as it is either way. Each step is rematerialised in the
         gradient (``jax.checkpoint``): the scan then keeps only the states, not every gate of every block, and
@@ -93,7 +93,8 @@ class PaperNet(nn.Module):
         order = jnp.argsort(-lengths, stable=True)  # longest first
         xs = gates[idx[order].T]  # f32[T, N, 3H]
         valid = mask[order].T  # bool[T, N]
-        bounds = [(a, min(a + GRU_BLOCK_ROWS, rows)) for a in range(0, rows, GRU_BLOCK_ROWS)]
+        per_block = -(-rows // GRU_BLOCKS)
+        bounds = [(a, min(a + per_block, rows)) for a in range(0, rows, per_block)]
         longest = lengths[order][jnp.array([a for a, _ in bounds])]  # int32[blocks]: each block's longest
 
         def step(hs, inputs):
@@ -110,14 +111,16 @@ class PaperNet(nn.Module):
         return self.head(carry).reshape(-1, cfg.num_categoricals, cfg.num_classes)
 
     def logits(self, feats, mask):
-        """Categorical logits ``f32[N, C, K]`` of sequences of features ``f32[N, T, F]`` (valid steps first)."""
-        n, t = mask.shape
-        gates = self.gate_inputs(feats.reshape(n * t, -1))
-        return self.logits_of_gates(gates, jnp.arange(n * t).reshape(n, t), mask)
+        """Categorical logits ``f32[N, C, K]`` of sequences of features ``f32[N, T, F]`` (valid steps first), by
+        flax's ``nn.RNN(nn.GRUCell)``: encoding goals, without a gradient, this is faster than
+        :meth:`logits_of_gates` where sequences are short (1,024 rows of 8 steps: 19 against 32 ms), and the
+        same function (``tests/test_goals.py``)."""
+        carry, _ = self.gru(feats, seq_lengths=mask.sum(axis=1).astype(jnp.int32))
+        return self.head(carry).reshape(-1, self.config.num_categoricals, self.config.num_classes)
 
     def _gru_params(self):
-        """The parameters of ``self.gru``'s cell (created by ``nn.RNN(nn.GRUCell)`` at init, so checkpoints and
-        initial values are those of flax's GRU): ``{"ir", "iz", "in", "hr", "hz", "hn": {"kernel", "bias"}}``."""
+        """The parameters of ``self.gru``'s cell (flax's ``nn.RNN(nn.GRUCell)``, which :meth:`logits` runs):
+        ``{"ir", "iz", "in", "hr", "hz", "hn": {"kernel", "bias"}}``."""
         return self.gru.variables["params"]["cell"]
 
     def energy_logit(self, x, y):
@@ -128,9 +131,7 @@ class PaperNet(nn.Module):
         return self.decoder(g)
 
     def __call__(self, obs, mask):  # for init: touches every submodule
-        feats = self.features(obs)
-        carry, _ = self.gru(feats, seq_lengths=mask.sum(axis=1).astype(jnp.int32))  # creates the GRU's parameters
-        logits = self.head(carry).reshape(-1, self.config.num_categoricals, self.config.num_classes)
+        logits = self.logits(self.features(obs), mask)
         g = jax.nn.one_hot(jnp.argmax(logits, -1), logits.shape[-1]).reshape(logits.shape[0], -1)
         return self.energy_logit(g, g), self.decode(g)
 
