@@ -70,7 +70,7 @@ def main(argv=None) -> dict:
     rows = []
     for kind, warmup in (("lattice", False), ("paper", True), ("paper", False)):
         rate = updates_per_second(kind, chunk, repeats, args.env, warmup)
-        name = {"lattice": "lattice", "paper": "paper (warm-up)" if warmup else "paper"}[kind]
+        name = f"{kind} (warm-up)" if warmup else kind
         rows.append({"impl": name, "batch": 256, "updates_per_s": rate})
         print(f"goal model {args.env} {name:<15} batch 256: {rate:8.2f} updates/s", flush=True)
     result = {"bench": "goal_model", "env": args.env, "allocator": allocator(), "chunk": chunk, "rows": rows,
