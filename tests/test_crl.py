@@ -356,6 +356,22 @@ def test_gridworlds_default_agent_is_tuned_and_earlier_runs_are_refused_not_mixe
     assert config_differences(half, grid) == ["explore_epsilon"]
 
 
+def test_image_agents_critic_learns_at_the_cpu_small_rate():
+    """The image envs' ``cpu-small`` agents train with Adam at 3e-4: the maze's (images, one shared CNN, batch
+    128) tells its goals apart after 200 updates, its InfoNCE well below the ``log B`` of a collapsed critic (one
+    constant logit for every pair). At 3e-3, the rate of vector observations, it sat at ``log B`` from the first
+    100 updates on, on the maze and on FetchPush's images."""
+    for env in ("maze", "fetchpush"):
+        assert (preset(env).optim.critic_lr, preset(env).optim.actor_lr) == (3e-4, 3e-4)
+    assert preset("gridworld").optim.critic_lr == 3e-3
+    cfg = preset("maze")
+    init, update = make_train(cfg)
+    state = init(jax.random.key(0))
+    for _ in range(200 // cfg.updates_per_chunk):
+        state, metrics = update(state)
+    assert float(metrics["critic_infonce"]) < np.log(cfg.batch_size) - 0.4, metrics
+
+
 @pytest.mark.parametrize("env, goals", [("maze", "observational"), ("fetchpush", "latent_sequence")])
 def test_crl_runs_on_image_and_continuous_envs(env, goals):
     """The maze: images through one shared CNN, discrete actions; FetchPush (state): continuous actions with the

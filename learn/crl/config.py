@@ -318,9 +318,13 @@ def _sized(env_name: str, name: str) -> CRLConfig:
 
     - ``cpu-small``: vector observations collect 4 steps per env per update (learning on this CPU is bound by SGD
       steps: success per update is the same with 16, and 4 leaves more of the 2 cores to them, 16k updates in
-      240 s instead of 12k); image observations: 16 envs, batch 128 and one shared CNN, 16 steps per update with
-      discrete actions (cheap renders), 4 with continuous ones (physics is the cost), a ring of 512 (episodes
-      over 64 steps) or 256 rows; then each env's ``CPU_SMALL_TUNED`` fields (GridWorld's);
+      240 s instead of 12k); image observations: 16 envs, batch 128 and one shared CNN, 4 steps per update, a
+      ring of 512 (episodes over 64 steps) or 256 rows, and Adam at 3e-4 (the paper's presets' rate). At the 3e-3
+      that vector observations learn fast with, the critic of the maze's and FetchPush's agents fell within the
+      first 100 updates to one constant logit, its InfoNCE ``log B``, and stayed there. With 3e-4 and 16 steps
+      per update (the maze's until then) the maze's agent reached goal success 0.066 at 500,000 env steps, with 4
+      it reached 0.246 (random actions: 0.028; README, "Image agents"); then each env's ``CPU_SMALL_TUNED``
+      fields (GridWorld's);
     - ``tiny``: the env's smallest config (``envs.TINY``) and small nets;
     - ``paper`` (A.3-A.4: 256 envs, batch 2048 or 128 for images) and ``gpu`` (2048 envs).
     """
@@ -338,9 +342,9 @@ def _sized(env_name: str, name: str) -> CRLConfig:
     if name == "cpu-small":
         if not image:
             return _tuned(CRLConfig(env=env, steps_per_update=4), env_name)
-        return _tuned(CRLConfig(env=env, num_envs=16, steps_per_update=4 if continuous else 16, batch_size=128,
+        return _tuned(CRLConfig(env=env, num_envs=16, steps_per_update=4, batch_size=128,
                                 buffer_capacity=512 if env.episode_length > 64 else 256, updates_per_chunk=20,
-                                goal_batch_size=32, goal_traj_len=16), env_name)  # fmt: skip
+                                goal_batch_size=32, goal_traj_len=16, optim=_SLOW_LR), env_name)  # fmt: skip
     tiny = envs.tiny_config(env_name)
     if continuous:
         return CRLConfig(env=tiny, num_envs=8, steps_per_update=4, batch_size=32, buffer_capacity=128,
