@@ -195,8 +195,22 @@ CPU_PRESETS = {
 """``--preset cpu`` per env: sized for about two hours on this project's 2-core CPU (see the README). Every goal
 space gets the same number of updates and every agent the same env steps (no wall-clock budgets: a loaded
 machine changes how long a run takes, not what it computes). GridWorld: 20,000 CRL updates of 64 env steps per
-agent and seed; the maze: the paper's 500,000 env steps (1,953 updates of 256); FetchPush: 500,000 (7,812 updates
+agent and seed; the maze: the paper's 500,000 env steps (7,812 updates of 64); FetchPush: 500,000 (7,812 updates
 of 64), half the paper's 1M."""
+
+
+PRETRAIN_POINTS = 20
+"""About how many evaluations (and checkpoints) a pretraining run makes. Every 5 chunks, the maze's observational
+agent (391 chunks of 20 updates) took 546 s, evaluating 256 episodes and checkpointing 79 times; with 16
+evaluations, the same agent took 394 s, partly beside another job. The last chunk is evaluated whatever the
+cadence, with the same key, and evaluation never touches the training: the final success is the same."""
+
+
+def pretrain_every(crl: CRLConfig, env_steps: int) -> int:
+    """Chunks between a pretraining run's evaluations and checkpoints: every 5, or fewer, so as to make about
+    ``PRETRAIN_POINTS`` of each."""
+    chunks = -(-env_steps // (crl.env_steps_per_update * crl.updates_per_chunk))
+    return max(5, chunks // PRETRAIN_POINTS)
 
 
 class PaperRun:
@@ -320,8 +334,9 @@ class PaperRun:
                 shutil.rmtree(folder, ignore_errors=True)
             space, params = spaces.get(name, (None, None))
             crl = dataclasses.replace(base, env=cfg.env, goals=goals, train_goal_space=False, seed=seed)
+            every = pretrain_every(crl, cfg.pretrain_env_steps)
             args = TrainArgs(crl=crl, out=folder, total_env_steps=cfg.pretrain_env_steps,
-                             max_wall_s=cfg.pretrain_wall_s, eval_every=5, ckpt_every=5,
+                             max_wall_s=cfg.pretrain_wall_s, eval_every=every, ckpt_every=every,
                              resume=resume)  # fmt: skip
             self.log(f"  {name} seed {seed}: pretraining ({'resumed' if args.resume else 'new'})")
             curve, _ = train(args, space, verbose=False, goal_params=params)

@@ -12,7 +12,8 @@ import pytest
 import envs
 from eval.criteria import CRITERIA
 from eval.goal_eval import PROBE_MAX_DIM
-from eval.paper import STAGES, PaperRun, make_preset, with_agents, with_budgets, with_camera
+from eval.paper import (PRETRAIN_POINTS, STAGES, PaperRun, make_preset, pretrain_every, with_agents, with_budgets,
+                        with_camera)
 from learn.records import config_record, write_record
 
 
@@ -105,6 +106,20 @@ def test_budget_flags_set_every_space_alike_and_refuse_bad_values():
     for bad in (0, -3, 2.5, True):
         with pytest.raises(ValueError, match=r"--seeds must be (a positive|an) int"):
             with_budgets(base, seeds=bad)
+
+
+def test_pretraining_evaluates_about_twenty_times_and_never_less_often_than_every_five_chunks():
+    """The cpu presets' agents evaluate (and checkpoint) every 5 chunks or at about ``PRETRAIN_POINTS`` points:
+    GridWorld's 200 chunks every 10, the maze's and FetchPush's 391 every 19; a short run every 5."""
+    for env_name, chunks, every in (("gridworld", 200, 10), ("maze", 391, 19), ("fetchpush", 391, 19)):
+        config = make_preset(env_name, "cpu")
+        crl = config.crl
+        assert -(-config.pretrain_env_steps // (crl.env_steps_per_update * crl.updates_per_chunk)) == chunks
+        assert pretrain_every(crl, config.pretrain_env_steps) == every
+        assert PRETRAIN_POINTS <= -(-chunks // every) <= PRETRAIN_POINTS + 1
+    toy = make_preset("maze", "toy")
+    assert pretrain_every(toy.crl, toy.pretrain_env_steps) == 5
+    assert pretrain_every(make_preset("maze", "cpu").crl, 64_000) == 5  # 50 chunks: every 5, as before
 
 
 def test_fetchpush_runs_on_one_camera_everywhere():
