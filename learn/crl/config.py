@@ -323,7 +323,7 @@ def _sized(env_name: str, name: str) -> CRLConfig:
       that vector observations learn fast with, the critic of the maze's and FetchPush's agents fell within the
       first 100 updates to one constant logit, its InfoNCE ``log B``, and stayed there. With 3e-4 and 16 steps
       per update (the maze's until then) the maze's agent reached goal success 0.066 at 500,000 env steps, with 4
-      it reached 0.246 (random actions: 0.028; README, "Image agents"); then each env's ``CPU_SMALL_TUNED``
+      it reached 0.246 (random actions: 0.028; README, "The image envs' agents"); then each env's ``CPU_SMALL_TUNED``
       fields (GridWorld's);
     - ``tiny``: the env's smallest config (``envs.TINY``) and small nets;
     - ``paper`` (A.3-A.4: 256 envs, batch 2048 or 128 for images) and ``gpu`` (2048 envs).
