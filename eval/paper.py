@@ -202,8 +202,9 @@ of 64), half the paper's 1M."""
 PRETRAIN_POINTS = 20
 """About how many evaluations (and checkpoints) a pretraining run makes. Every 5 chunks, the maze's observational
 agent (391 chunks of 20 updates) took 546 s, evaluating 256 episodes and checkpointing 79 times; with 16
-evaluations and 20 checkpoints, the same agent took 394 s, partly beside another job. The last chunk is evaluated whatever the
-cadence, with the same key, and evaluation never touches the training: the final success is the same."""
+evaluations and 20 checkpoints, the same agent took 394 s, partly beside another job. The last chunk is evaluated
+whatever the cadence, with the same key, and evaluation never touches the training: the final success is the
+same."""
 
 
 def pretrain_every(crl: CRLConfig, env_steps: int) -> int:
