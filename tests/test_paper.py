@@ -12,8 +12,16 @@ import pytest
 import envs
 from eval.criteria import CRITERIA
 from eval.goal_eval import PROBE_MAX_DIM
-from eval.paper import (PRETRAIN_POINTS, STAGES, PaperRun, make_preset, pretrain_every, with_agents, with_budgets,
-                        with_camera)
+from eval.paper import (
+    PRETRAIN_POINTS,
+    STAGES,
+    PaperRun,
+    make_preset,
+    pretrain_every,
+    with_agents,
+    with_budgets,
+    with_camera,
+)
 from learn.records import config_record, write_record
 
 
