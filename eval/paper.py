@@ -189,14 +189,15 @@ CPU_PRESETS = {
     "gridworld": lambda: _cfg("gridworld", lattice_updates=2000, paper_updates=2000, pretrain_env_steps=1_280_000,
                               seeds=3),
     "maze": lambda: _cfg("maze", lattice_updates=600, paper_updates=600, pretrain_env_steps=500_000, seeds=2),
-    "fetchpush": lambda: _cfg("fetchpush", lattice_updates=600, paper_updates=600, pretrain_env_steps=500_000,
+    "fetchpush": lambda: _cfg("fetchpush", lattice_updates=600, paper_updates=600, pretrain_env_steps=250_000,
                               seeds=2, observational_negative_feedback=False),
 }
 """``--preset cpu`` per env: sized for about two hours on this project's 2-core CPU (see the README). Every goal
 space gets the same number of updates and every agent the same env steps (no wall-clock budgets: a loaded
 machine changes how long a run takes, not what it computes). GridWorld: 20,000 CRL updates of 64 env steps per
-agent and seed; the maze: the paper's 500,000 env steps (7,812 updates of 64); FetchPush: 500,000 (7,812 updates
-of 64), half the paper's 1M."""
+agent and seed; the maze: the paper's 500,000 env steps (7,812 updates of 64); FetchPush: 250,000 (3,906 updates
+of 64), a quarter of the paper's 1M, so that its six pretraining runs and two seeds of novel rewards (about 37
+minutes per seed, 22 of them the observational agent's generator on 12,288-value goals) fit the two hours."""
 
 
 PRETRAIN_POINTS = 20
