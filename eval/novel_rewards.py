@@ -89,6 +89,13 @@ def make_episodes(env, space, episode_length: int, rewards=None):
     return jax.jit(run)
 
 
+@functools.partial(jax.jit, donate_argnums=0)
+def _store_rows(buffer: jax.Array, goals: jax.Array, row) -> jax.Array:
+    """``buffer f32[N, G]`` with one round's ``goals f32[T, B, G]`` written (time-major, as they were recorded) from
+    row ``row`` on, in place (the buffer is donated)."""
+    return jax.lax.dynamic_update_slice(buffer, goals.reshape(-1, goals.shape[-1]).astype(buffer.dtype), (row, 0))
+
+
 def adapt_each(agent: Agent, env_config, reward_names, key, config: NovelRewardConfig = NovelRewardConfig(),
                method: str = "optimise"):  # fmt: skip
     """Run the adaptation for each reward in ``reward_names``, yielding ``(reward, criteria per episode)`` as each
@@ -124,8 +131,10 @@ def adapt_each(agent: Agent, env_config, reward_names, key, config: NovelRewardC
     for name in reward_names:
         index = all_names.index(name)
         k = jax.random.fold_in(key, index)
-        # All of a reward's data in one preallocated buffer (one shape: the encoder compiles once).
-        goals_seen = np.zeros((rounds * per_round, space.goal_dim), np.float32)
+        # All of a reward's data in one preallocated buffer (one shape: the encoder compiles once), kept on the
+        # device and written in place: a host copy uploaded every round cost about a second per round for
+        # observational goals on images (20,000 x 12,288 floats).
+        goals_seen = jnp.zeros((rounds * per_round, space.goal_dim), jnp.float32)  # f32[N, G]
         rewards_seen = np.zeros(rounds * per_round, np.float32)
         goal, generator = None, None
         for i in range(rounds):
@@ -133,11 +142,11 @@ def adapt_each(agent: Agent, env_config, reward_names, key, config: NovelRewardC
             if goal is None:  # no reward seen yet: explore towards a random observation's goal
                 goal = to_goals(env.sample_states(k_rand, 1).obs)[0]
             goals, rew = episodes(agent, space_params, goal, k_round)
-            goals_seen[i * per_round : (i + 1) * per_round] = np.asarray(goals).reshape(-1, goals.shape[-1])
+            goals_seen = _store_rows(goals_seen, goals, i * per_round)
             rewards_seen[i * per_round : (i + 1) * per_round] = np.asarray(rew[..., index]).reshape(-1)
             if rewards_seen.max() > 0:
                 valid = jnp.arange(rounds * per_round) < (i + 1) * per_round
-                goal, info = encoder(jnp.asarray(goals_seen), jnp.asarray(rewards_seen), valid, k_enc, generator)
+                goal, info = encoder(goals_seen, jnp.asarray(rewards_seen), valid, k_enc, generator)
                 generator = info.get("generator")
             else:
                 goal = None
