@@ -196,8 +196,8 @@ CPU_PRESETS = {
 space gets the same number of updates and every agent the same env steps (no wall-clock budgets: a loaded
 machine changes how long a run takes, not what it computes). GridWorld: 20,000 CRL updates of 64 env steps per
 agent and seed; the maze: the paper's 500,000 env steps (7,812 updates of 64); FetchPush: 250,000 (3,906 updates
-of 64), a quarter of the paper's 1M, so that its six pretraining runs and two seeds of novel rewards (about 37
-minutes per seed, 22 of them the observational agent's generator on 12,288-value goals) fit the two hours."""
+of 64), a quarter of the paper's 1M: its six agents took 71 minutes at 250,000 (README), so 500,000 would leave
+nothing of the two hours to the goal models and the novel rewards (37 minutes or more per seed)."""
 
 
 PRETRAIN_POINTS = 20
