@@ -210,9 +210,9 @@ same."""
 
 def pretrain_every(crl: CRLConfig, env_steps: int) -> int:
     """Chunks between a pretraining run's evaluations and checkpoints: every 5, or fewer, so as to make about
-    ``PRETRAIN_POINTS`` of each."""
+    ``PRETRAIN_POINTS`` of each (rounded, not floored: 196 chunks every 10 make 20 points, where every 9 made 22)."""
     chunks = -(-env_steps // (crl.env_steps_per_update * crl.updates_per_chunk))
-    return max(5, chunks // PRETRAIN_POINTS)
+    return max(5, round(chunks / PRETRAIN_POINTS))
 
 
 class PaperRun:

@@ -118,14 +118,14 @@ def test_budget_flags_set_every_space_alike_and_refuse_bad_values():
 
 def test_pretraining_evaluates_about_twenty_times_and_never_less_often_than_every_five_chunks():
     """The cpu presets' agents evaluate (and checkpoint) every 5 chunks or at about ``PRETRAIN_POINTS`` points:
-    GridWorld's 200 chunks every 10 (20 points), the maze's 391 every 19 (21), FetchPush's 196 every 9 (22); a
-    short run every 5."""
-    for env_name, chunks, every in (("gridworld", 200, 10), ("maze", 391, 19), ("fetchpush", 196, 9)):
+    GridWorld's 200 chunks every 10, the maze's 391 every 20, FetchPush's 196 every 10 (20 points each); a short
+    run every 5."""
+    for env_name, chunks, every in (("gridworld", 200, 10), ("maze", 391, 20), ("fetchpush", 196, 10)):
         config = make_preset(env_name, "cpu")
         crl = config.crl
         assert -(-config.pretrain_env_steps // (crl.env_steps_per_update * crl.updates_per_chunk)) == chunks
         assert pretrain_every(crl, config.pretrain_env_steps) == every
-        assert PRETRAIN_POINTS <= -(-chunks // every) <= PRETRAIN_POINTS + 2
+        assert PRETRAIN_POINTS <= -(-chunks // every) <= PRETRAIN_POINTS + 1
     toy = make_preset("maze", "toy")
     assert pretrain_every(toy.crl, toy.pretrain_env_steps) == 5
     assert pretrain_every(make_preset("maze", "cpu").crl, 64_000) == 5  # 50 chunks: every 5, as before
