@@ -190,14 +190,15 @@ CPU_PRESETS = {
                               seeds=3),
     "maze": lambda: _cfg("maze", lattice_updates=600, paper_updates=600, pretrain_env_steps=500_000, seeds=2),
     "fetchpush": lambda: _cfg("fetchpush", lattice_updates=600, paper_updates=600, pretrain_env_steps=250_000,
-                              seeds=2, observational_negative_feedback=False),
+                              seeds=1, observational_negative_feedback=False),
 }
 """``--preset cpu`` per env: sized for about two hours on this project's 2-core CPU (see the README). Every goal
 space gets the same number of updates and every agent the same env steps (no wall-clock budgets: a loaded
 machine changes how long a run takes, not what it computes). GridWorld: 20,000 CRL updates of 64 env steps per
 agent and seed; the maze: the paper's 500,000 env steps (7,812 updates of 64); FetchPush: 250,000 (3,906 updates
-of 64), a quarter of the paper's 1M: its six agents took 71 minutes at 250,000 (README), so 500,000 would leave
-nothing of the two hours to the goal models and the novel rewards (37 minutes or more per seed)."""
+of 64), a quarter of the paper's 1M, and one seed. With two seeds (``--seeds 2``) its run took 3.1 hours (README:
+its three agents' pretraining 36 minutes per seed, their novel rewards 47 minutes per seed, the observational
+agent's 12 adaptations 23-26 minutes of it); the seed-0 share of that run came to 1.7 hours."""
 
 
 PRETRAIN_POINTS = 20
