@@ -197,7 +197,7 @@ space gets the same number of updates and every agent the same env steps (no wal
 machine changes how long a run takes, not what it computes). GridWorld: 20,000 CRL updates of 64 env steps per
 agent and seed; the maze: the paper's 500,000 env steps (7,812 updates of 64); FetchPush: 250,000 (3,906 updates
 of 64), a quarter of the paper's 1M, and one seed. With two seeds (``--seeds 2``) its run took 3.1 hours (README:
-its three agents' pretraining 36 minutes per seed, their novel rewards 47 minutes per seed, the observational
+its three agents' pretraining 34-36 minutes per seed, their novel rewards 47-48 minutes per seed, the observational
 agent's 12 adaptations 23-26 minutes of it); the seed-0 share of that run came to 1.7 hours."""
 
 
