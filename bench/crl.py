@@ -42,7 +42,7 @@ from learn.cli import check_writable_file
 from learn.crl import preset
 from learn.crl.config import GOAL_MODES
 from learn.crl.sharding import host_device_flags, make_mesh
-from learn.crl.train import Trainer
+from learn.crl.trainer import Trainer
 from learn.goals import make_goal_config, make_goal_space
 from learn.host import allocator
 

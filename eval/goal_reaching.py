@@ -23,7 +23,7 @@ from envs.gridworld_warp.env import bfs_distances
 from envs.rollout import rollout
 from learn.cli import check_writable_file, run_cli
 from learn.crl.run import load_run
-from learn.crl.train import Trainer
+from learn.crl.trainer import Trainer
 
 
 def play(env, agent, key, steps: int) -> dict:

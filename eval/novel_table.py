@@ -28,7 +28,7 @@ import envs
 from eval.criteria import CRITERIA, group_intervals, group_means, star_plot, summarise
 from eval.novel_rewards import NovelRewardConfig, adapt_each
 from learn.cli import check_writable, run_cli
-from learn.crl.train import Trainer
+from learn.crl.trainer import Trainer
 from learn.records import config_record, read_record, write_record
 
 

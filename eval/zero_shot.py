@@ -40,7 +40,7 @@ from eval.novel_rewards import episode_runner
 from eval.novel_table import group_means_text, markdown, parse_runs, table_agents
 from learn.cli import check_writable, run_cli
 from learn.crl.agent import Agent
-from learn.crl.train import Trainer
+from learn.crl.trainer import Trainer
 from learn.goals import RewardEncodingConfig
 from learn.goals.diagnostics import single_goals
 

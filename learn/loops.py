@@ -6,7 +6,7 @@ jax 0.10.2 on a 2-core CPU: the Nature CNN's gradient on 512 64x64 images took 0
 are as fast inside a scan as outside (0.26 s against 0.32 s per step): every chunk scans in one jit, on every
 backend. The Python loop stays for a config that asks for it (``loop_updates=True``, e.g. with ``impl="conv"``
 convolutions on the CPU); both give the same result from the same keys. Both trainers (``learn/goals/train.py``,
-``learn/crl/train.py``) take this rule from :func:`loop_steps`.
+``learn/crl/trainer.py``) take this rule from :func:`loop_steps`.
 """
 
 from __future__ import annotations

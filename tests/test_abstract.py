@@ -14,9 +14,10 @@ import pytest
 from envs.core import DiscreteActions
 from learn.crl import LossConfig, NetworkConfig, make_train, preset
 from learn.crl import abstract as ab
+from learn.crl.evaluate import make_abstract_evaluate, make_evaluate
 from learn.crl.losses import critic_loss, infonce
 from learn.crl.networks import init_params, make_nets
-from learn.crl.train import make_abstract_evaluate, make_evaluate
+from learn.crl.trainer import Trainer
 from learn.goals import LatticeConfig, LatticeGoalSpace, make_goal_config, make_goal_space
 
 TINY = preset("gridworld", "tiny")
@@ -178,9 +179,9 @@ def test_latent_abstract_trains_with_a_fixed_and_a_joint_lattice(train_goal_spac
     moved = not all(np.array_equal(a, np.asarray(b)) for a, b in zip(jax.tree.leaves(before),
                                                                         jax.tree.leaves(state.goal_params)))
     assert moved == train_goal_space and ("goal_loss" in metrics) == train_goal_space
-    success = float(make_evaluate(cfg, space, 32)(state.params, state.goal_params, jax.random.key(1)))
-    abstract = float(make_abstract_evaluate(cfg, space, 32, pool=128)(state.params, state.goal_params,
-                                                                      jax.random.key(2)))  # fmt: skip
+    trainer = Trainer(cfg, space)
+    success = float(make_evaluate(trainer, 32)(state.params, state.goal_params, jax.random.key(1)))
+    abstract = float(make_abstract_evaluate(trainer, 32, pool=128)(state.params, state.goal_params, jax.random.key(2)))
     assert 0.0 <= success <= 1.0 and 0.0 <= abstract <= 1.0
 
 
@@ -192,7 +193,6 @@ def test_abstract_extra_relabels_each_row_concretely_and_abstractly(seq_fraction
     second relabeling's critic is the last ``repr_dim`` of ``phi`` and ``psi``."""
     from learn.crl import buffer as rb
     from learn.crl.networks import head
-    from learn.crl.train import Trainer
 
     network = dataclasses.replace(TINY.network, abstract_head=abstract_head)
     cfg = dataclasses.replace(TINY, goals="latent_abstract", abstract_extra=True, updates_per_chunk=10,
@@ -249,7 +249,7 @@ def test_abstract_extra_with_the_paper_space_keeps_its_abstract_critic_in_range(
 
 def test_abstract_targets_leave_the_start_outside_and_hold_their_states():
     import envs
-    from learn.crl.train import abstract_targets
+    from learn.crl.evaluate import abstract_targets
 
     env = envs.make(envs.make_config("gridworld"), num_envs=64)
     space = make_goal_space(SMALL_LATTICE, env.spec.obs_shape)

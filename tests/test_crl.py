@@ -12,7 +12,17 @@ import optax
 import pytest
 
 from envs.core import BoxActions, DiscreteActions
-from learn.crl import CRLConfig, LossConfig, NetworkConfig, env_steps, make_evaluate, make_train, preset, random_success
+from learn.crl import (
+    CRLConfig,
+    LossConfig,
+    NetworkConfig,
+    Trainer,
+    env_steps,
+    make_evaluate,
+    make_train,
+    preset,
+    random_success,
+)
 from learn.crl import buffer as rb
 from learn.crl.losses import actor_loss, alpha_loss, kl_to_uniform
 from learn.crl.networks import every_discrete_action, init_params, make_nets
@@ -66,7 +76,7 @@ def tiny_run():
     for _ in range(36):
         state, metrics = update(state)
         history.append({k: float(v) for k, v in metrics.items()})
-    success = float(make_evaluate(TINY, num_episodes=512)(state.params, state.goal_params, jax.random.key(7)))
+    success = float(make_evaluate(Trainer(TINY), num_episodes=512)(state.params, state.goal_params, jax.random.key(7)))
     return state, history, success
 
 
@@ -243,7 +253,7 @@ def test_goal_space_trains_jointly(mode):
     assert metrics["goal_loss"].shape == () and np.isfinite(float(metrics["goal_loss"]))
     assert "goal/pos" in metrics
     assert not np.allclose(before["w"], np.asarray(state.goal_params["w"]))
-    success = make_evaluate(cfg, space, num_episodes=32)(state.params, state.goal_params, jax.random.key(0))
+    success = make_evaluate(Trainer(cfg, space), num_episodes=32)(state.params, state.goal_params, jax.random.key(0))
     assert 0.0 <= float(success) <= 1.0
 
 
@@ -281,7 +291,6 @@ def test_state_latents_are_the_goal_spaces_encoding_of_each_observation(train_go
     """``state_latent``: ``phi`` and the actor take, beside each observation, the goal space's latent of it: stored
     at insert for a fixed space, encoded in the update for a jointly trained one; the same values either way."""
     from learn.crl.losses import critic_loss
-    from learn.crl.train import Trainer
 
     cfg = dataclasses.replace(TINY, goals="latent_single", updates_per_chunk=4, train_goal_space=train_goal_space)
     space = MeanLinearGoals()
@@ -396,7 +405,7 @@ def test_crl_runs_on_image_and_continuous_envs(env, goals):
         assert state.buffer.obs.dtype == jnp.uint8
     else:
         assert not encoder and float(metrics["alpha"]) != 1.0 and "goal_loss" in metrics
-    success = make_evaluate(cfg, space, num_episodes=8)(state.params, state.goal_params, jax.random.key(1))
+    success = make_evaluate(Trainer(cfg, space), num_episodes=8)(state.params, state.goal_params, jax.random.key(1))
     assert 0.0 <= float(success) <= 1.0
 
 
@@ -432,7 +441,7 @@ def test_cli_writes_curve_and_resumes(tmp_path):
 def test_env_step_counter_never_wraps():
     """Env steps are counted from the update counter as a Python int: past 2^31 (which the gpu preset's 8,192
     transitions per update reach after 262,144 updates) they stay exact; inside jitted code they saturate."""
-    from learn.crl.train import traced_env_steps
+    from learn.crl.trainer import traced_env_steps
 
     gpu = preset("gridworld", "gpu")
     assert gpu.env_steps_per_update == 8192

@@ -17,7 +17,7 @@ import pytest
 from learn.checkpoint import open_manager, restore_checkpoint, state_to_tree
 from learn.crl.run import read_run_config
 from learn.crl.sharding import host_device_flags
-from learn.crl.train import Trainer
+from learn.crl.trainer import Trainer
 from learn.records import config_record
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,12 +1,12 @@
 """Pretrain a CRL agent: ``python -m learn.crl.train --env gridworld [--preset cpu-small|tiny|paper|gpu] [flags]``.
 
-The CLI and the loop around training (``python -m learn.crl.train`` runs :func:`main` here). The jitted
-``update`` (``learn/crl/train.py: make_train``) does the work; this loop around it shows a rich progress
-bar (goal success, losses), writes TensorBoard scalars, evaluates goal-reaching success on fresh episodes every
+The CLI and the loop around training (``python -m learn.crl.train`` and ``python -m learn.crl`` run :func:`main`
+here). The jitted ``update`` (``learn/crl/trainer.py: Trainer``) does the work; this loop around it shows a rich
+progress bar (goal success, losses), writes TensorBoard scalars, evaluates goal-reaching success on fresh episodes every
 ``eval_every`` chunks, saves orbax checkpoints every ``ckpt_every`` chunks and at the end, and writes
 ``pretrain.json``: ``[{"env_steps", "wall_s", "success"}, ...]``, with ``"abstract_success"`` (reaching random
-abstract goals, ``make_abstract_evaluate``) where ``--abstract-eval-episodes`` asks for it (by default in
-``latent_abstract`` runs).
+abstract goals, ``learn.crl.evaluate.make_abstract_evaluate``) where ``--abstract-eval-episodes`` asks for it (by
+default in ``latent_abstract`` runs).
 
 ``--resume`` continues from the latest checkpoint: the whole ``TrainState`` (PRNG keys included) comes back, and
 the evaluation keys and the eval / checkpoint schedule follow the state's update count, so a run killed at any
@@ -37,8 +37,9 @@ from envs.checks import check_bool, check_float, check_fraction, check_int, chec
 from learn.checkpoint import open_manager, restore_checkpoint, save_checkpoint
 from learn.cli import check_writable, run_cli
 from learn.crl.config import PRESET_BUDGETS, PRESET_NAMES, CRLConfig, preset
+from learn.crl.evaluate import make_evaluation, random_success
 from learn.crl.sharding import make_mesh
-from learn.crl.train import Trainer, TrainState, env_steps, make_abstract_evaluate, make_evaluate, random_success
+from learn.crl.trainer import Trainer, TrainState, env_steps
 from learn.distributed import barrier, initialize, is_main, place, to_host
 from learn.goals import LatticeConfig, make_goal_space
 from learn.goals.base import GoalSpace
@@ -66,7 +67,7 @@ class TrainArgs:
     eval_episodes: int = 256
     abstract_eval_episodes: int | None = None
     """Episodes of the abstract-goal evaluation at each evaluation (random regions of diverse states, the join of
-    their goals; ``learn.crl.train.make_abstract_evaluate``), logged as ``abstract_success``; ``None``:
+    their goals; ``learn.crl.evaluate.make_abstract_evaluate``), logged as ``abstract_success``; ``None``:
     ``eval_episodes`` in ``latent_abstract`` runs, none otherwise; 0: none."""
     ckpt_every: int = 20
     """Checkpoint every this many chunks (and at the end)."""
@@ -183,13 +184,10 @@ def train(args: TrainArgs, goal_space: GoalSpace | None = None, verbose: bool = 
     check_writable(out)
     trainer = Trainer(cfg, goal_space, goal_params, mesh=mesh)
     init, update = trainer.make_init(), trainer.make_update()
-    evaluate = make_evaluate(cfg, goal_space, args.eval_episodes)
     abstract_episodes = args.abstract_eval_episodes
     if abstract_episodes is None:
         abstract_episodes = args.eval_episodes if cfg.goals == "latent_abstract" else 0
-    if abstract_episodes:
-        abstract = make_abstract_evaluate(cfg, goal_space, abstract_episodes)
-        evaluate = _with_abstract(evaluate, abstract)
+    evaluate = make_evaluation(trainer, args.eval_episodes, abstract_episodes)
     key = jax.random.key(cfg.seed)
     several = jax.process_count() > 1  # each process holds its devices' part of the state
     if several:
@@ -222,16 +220,6 @@ def train(args: TrainArgs, goal_space: GoalSpace | None = None, verbose: bool = 
         if goal_space is not None and isinstance(goal_space.config, tuple(GOAL_CONFIGS.values())):
             write_record(out / "goal_config.json", goal_config_record(goal_space.config))
     return _loop(args, trainer, update, evaluate, state, manager, curve, wall_offset, verbose)
-
-
-def _with_abstract(evaluate, abstract):
-    """``evaluate`` returning ``(success, abstract_success)``: goal reaching and :func:`make_abstract_evaluate`,
-    with keys of their own."""
-
-    def both(params, goal_params, key):
-        return evaluate(params, goal_params, key), abstract(params, goal_params, jax.random.fold_in(key, 1))
-
-    return both
 
 
 def _loop(args: TrainArgs, trainer: Trainer, update, evaluate, state: TrainState, manager, curve: list[dict],
@@ -277,21 +265,18 @@ def _loop(args: TrainArgs, trainer: Trainer, update, evaluate, state: TrainState
             done = steps >= args.total_env_steps or (args.max_wall_s and wall >= args.max_wall_s)
             if chunk % args.eval_every == 0 or done:
                 params, goal_params = to_host((state.params, state.goal_params))  # evaluated on each host alone
-                result = evaluate(params, goal_params, jax.random.fold_in(eval_root, chunk))
-                success, abstract = (result, None) if not isinstance(result, tuple) else result
-                success = float(success)
+                scores = evaluate(params, goal_params, jax.random.fold_in(eval_root, chunk))
+                scores = {name: float(value) for name, value in jax.device_get(scores).items()}
+                success = scores["success"]
                 wall = time.perf_counter() - start
-                point = {"env_steps": steps, "wall_s": round(wall, 2), "success": success}
-                if abstract is not None:
-                    point["abstract_success"] = float(abstract)
+                point = {"env_steps": steps, "wall_s": round(wall, 2), **scores}
                 curve.append(point)
                 if main:
-                    writer.add_scalar("eval/success", success, steps)
-                    if abstract is not None:
-                        writer.add_scalar("eval/abstract_success", point["abstract_success"], steps)
+                    for name, value in scores.items():
+                        writer.add_scalar(f"eval/{name}", value, steps)
                     write_record(out / "pretrain.json", curve)
                 if verbose and not sys.stdout.isatty():
-                    extra = f" abstract_success={point['abstract_success']:.3f}" if abstract is not None else ""
+                    extra = "".join(f" {name}={value:.3f}" for name, value in scores.items() if name != "success")
                     print(f"env_steps={steps} wall_s={wall:.1f} success={success:.3f}{extra} "
                           f"critic={metrics['critic_loss']:.3f} actor={metrics['actor_loss']:.3f}", flush=True)
                 if args.target_success and success >= args.target_success:
