@@ -41,6 +41,11 @@ class DiscreteActions:
     action outside ``[0, n)`` to the nearest valid one; the Gymnasium adapter refuses it."""
 
     n: int
+    discrete: ClassVar[bool] = True
+    """What kind of spec this is, for a learner to ask instead of its class (``BoxActions``: ``False``)."""
+    shape: ClassVar[tuple[int, ...]] = ()
+    """One env's action: a scalar."""
+    dtype: ClassVar = jnp.int32
 
     def sample(self, key: jax.Array, num_envs: int) -> jax.Array:
         """Uniform random actions, ``int32[B]``."""
@@ -55,6 +60,13 @@ class BoxActions:
     dim: int
     low: float = -1.0
     high: float = 1.0
+    discrete: ClassVar[bool] = False
+    dtype: ClassVar = jnp.float32
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """One env's action: ``(dim,)``."""
+        return (self.dim,)
 
     def sample(self, key: jax.Array, num_envs: int) -> jax.Array:
         """Uniform random actions, ``f32[B, dim]``."""

@@ -74,7 +74,7 @@ def observation_box(name: str, obs_shape: tuple[int, ...], obs_dtype: str) -> sp
 
 def action_space(actions: DiscreteActions | BoxActions) -> spaces.Space:
     """The single-env Gymnasium action space of the env's action spec."""
-    if isinstance(actions, DiscreteActions):
+    if actions.discrete:
         return spaces.Discrete(actions.n)
     return spaces.Box(actions.low, actions.high, (actions.dim,), np.float32)
 
@@ -126,7 +126,7 @@ class VectorGoalEnv(gymnasium.vector.VectorEnv):
         """Numpy actions of ``action_space`` as the env's ``int32[B]`` / ``f32[B, dim]``."""
         a = np.asarray(actions)
         actions_spec = self.env.spec.actions
-        if isinstance(actions_spec, DiscreteActions):
+        if actions_spec.discrete:
             if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
                 raise ValueError(f"actions must be integers of shape ({self.num_envs},), got {a.dtype}{a.shape}")
             if np.any((a < 0) | (a >= actions_spec.n)):

@@ -179,6 +179,17 @@ def test_phi_of_every_action_is_phi_of_each_one_hot(hidden, layer_norm):
         every_discrete_action(nets.sa, sa, feat, 3)
 
 
+def test_action_specs_say_what_they_are():
+    """Learners ask a spec's ``discrete``, ``shape`` and ``dtype``, never its class."""
+    assert DiscreteActions(4).discrete and DiscreteActions(4).shape == () and DiscreteActions(4).dtype == jnp.int32
+    box = BoxActions(3)
+    assert not box.discrete and box.shape == (3,) and box.dtype == jnp.float32
+    assert box == BoxActions(3) and [f.name for f in dataclasses.fields(box)] == ["dim", "low", "high"]
+    for spec in (DiscreteActions(4), box):
+        action = spec.sample(jax.random.key(0), 2)
+        assert action.shape == (2, *spec.shape) and action.dtype == spec.dtype
+
+
 def test_free_bits_kl_moves_down_only_above_the_bound():
     loss = LossConfig(free_bits=1.0, kl_coef=1.0)
     nets = make_nets(NetworkConfig(critic_hidden=(32,), actor_hidden=(32,)), DiscreteActions(4))

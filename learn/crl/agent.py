@@ -14,7 +14,6 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs.core import DiscreteActions
 from learn.crl.config import CRLConfig
 from learn.crl.networks import (
     CRLParams,
@@ -80,7 +79,7 @@ def policy_action(nets: Nets, params: CRLParams, obs, goal, key, deterministic: 
 
     Discrete: ``int32[B]`` (both). Continuous: env action scaled to the box, and the squashed one in (-1, 1).
     """
-    if isinstance(nets.actions, DiscreteActions):
+    if nets.actions.discrete:
         logits = actor_outputs(nets, params, obs, goal, obs_latent)
         act = jnp.argmax(logits, -1) if deterministic else jax.random.categorical(key, logits, axis=-1)
         act = act.astype(jnp.int32)

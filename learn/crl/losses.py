@@ -12,7 +12,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from envs.core import DiscreteActions
 from learn.crl.config import LossConfig
 from learn.crl.networks import (
     CRLParams,
@@ -123,7 +122,7 @@ def actor_loss(nets: Nets, actor_params, params: CRLParams, obs, goal, key, loss
     critic = jax.lax.stop_gradient(params)
     feat = state_features(nets, critic, critic.encoder, obs, obs_latent)  # f32[B, F (+ G)]
     goal_feat = goal_features(nets, critic, goal)  # f32[B, G]
-    if isinstance(nets.actions, DiscreteActions):
+    if nets.actions.discrete:
         logits = nets.actor.apply(actor_params, feat, goal_feat)  # f32[B, n]
         probs = jax.nn.softmax(logits, axis=-1)
         q = q_all_actions(nets, critic, feat, goal_feat, critic_head)  # f32[B, n]

@@ -137,7 +137,7 @@ def pairwise_energy(phi: jax.Array, psi: jax.Array, kind: str) -> jax.Array:
 
 def action_features(actions: DiscreteActions | BoxActions, action: jax.Array) -> jax.Array:
     """What ``phi`` sees of an action: one-hot ``f32[..., n]`` for discrete ``int32[...]``, else the vector."""
-    if isinstance(actions, DiscreteActions):
+    if actions.discrete:
         return jax.nn.one_hot(action, actions.n, dtype=jnp.float32)
     return action.astype(jnp.float32)
 
@@ -218,7 +218,7 @@ class Nets:
 def make_nets(network: NetworkConfig, actions, obs_rank: int = 1, obs_goals: bool = True) -> Nets:
     """The shared features, critic encoders and actor for ``actions`` (discrete or box); ``obs_goals``: goals are
     observations (``goals="observational"``), else a goal space's latents."""
-    discrete = isinstance(actions, DiscreteActions)
+    discrete = actions.discrete
     num_outputs = actions.n if discrete else actions.dim
     return Nets(
         encoder=ObsFeatures(obs_rank, network.image_features),
@@ -274,10 +274,7 @@ def init_params(nets: Nets, key: jax.Array, obs: jax.Array, goal: jax.Array, los
     params = CRLParams(encoder=encoder, sa={}, goal={}, actor={}, log_alpha=jnp.zeros(()), goal_stats=stats)
     g = goal_features(nets, params, goal)
     feat = state_features(nets, params, encoder, obs, goal)  # an example latent of the right size
-    if isinstance(nets.actions, DiscreteActions):
-        action = action_features(nets.actions, jnp.zeros(obs.shape[:1], jnp.int32))
-    else:
-        action = jnp.zeros(obs.shape[:1] + (nets.actions.dim,), jnp.float32)
+    action = action_features(nets.actions, jnp.zeros(obs.shape[:1] + nets.actions.shape, nets.actions.dtype))
     return params.replace(
         sa=nets.sa.init(k_sa, feat, action),
         goal=nets.goal.init(k_g, g),

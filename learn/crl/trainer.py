@@ -31,7 +31,6 @@ import optax
 from flax import struct
 
 import envs
-from envs.core import DiscreteActions
 from envs.rollout import rollout
 from learn.crl import abstract as ab
 from learn.crl import buffer as rb
@@ -101,7 +100,7 @@ class Trainer:
         self.env = envs.make(config.env, num_envs=config.num_envs)
         self.spec = self.env.spec
         self.nets, self.goals = make_static(config, self.spec.actions, self.spec.obs_shape, goal_space)
-        self.discrete = isinstance(self.spec.actions, DiscreteActions)
+        self.discrete = self.spec.actions.discrete
         self.abstract = config.goals == "latent_abstract"
         sequences = self.abstract and (config.abstract_sets != "batch" or config.abstract_extra)
         self.max_seq = config.max_seq_len if config.goals == "latent_sequence" or sequences else 1
@@ -139,13 +138,12 @@ class Trainer:
             params0 = {} if self.goal_space is None else self.goal_space.init(k_goal)
         goal = self.goals.single(params0, env_state.goal)  # f32[E, G]
         params = init_params(self.nets, k_params, env_state.obs, goal, cfg.loss)
-        action_shape = () if self.discrete else (spec.actions.dim,)
         feat_dim = 0
         if self.cache_features:
             feat_dim = jax.eval_shape(self.goal_space.features, params0, env_state.obs[:1]).shape[-1]
         obs_feat_dim = feat_dim if self.nets.state_latent else 0
-        buffer = rb.init_buffer(cfg.buffer_capacity, cfg.num_envs, spec.obs_shape, spec.obs_dtype, action_shape,
-                                jnp.int32 if self.discrete else jnp.float32, feat_dim, obs_feat_dim)  # fmt: skip
+        buffer = rb.init_buffer(cfg.buffer_capacity, cfg.num_envs, spec.obs_shape, spec.obs_dtype, spec.actions.shape,
+                                spec.actions.dtype, feat_dim, obs_feat_dim)  # fmt: skip
         return TrainState(
             env_state=env_state,
             episode_id=jnp.zeros((cfg.num_envs,), jnp.int32),
