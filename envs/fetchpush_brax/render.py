@@ -84,7 +84,7 @@ def render_kernel(
     first = row * image_size  # this row's first pixel
     out_first = env * rays.shape[0] + first
     # The primitives whose screen rectangle meets this row, as a bit mask.
-    mask = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    mask = int(0)
     for k in range(prims.shape[1]):
         if row >= rects[env, k, 0] and row <= rects[env, k, 1] and rects[env, k, 2] <= rects[env, k, 3]:
             mask = mask | (1 << k)
@@ -101,9 +101,9 @@ def render_kernel(
         dy = rays[p, 1]
         dz = rays[p, 2]
         dd = dx * dx + dy * dy + dz * dz
-        best = int(-1)  # noqa: UP018 (a dynamic Warp variable)
+        best = int(-1)
         best_t = bg_t[p]
-        best_shade = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+        best_shade = float(0.0)
         for k in range(prims.shape[1]):
             if ((mask >> k) & 1) == 0 or col < rects[env, k, 2] or col > rects[env, k, 3]:
                 continue
@@ -117,15 +117,15 @@ def render_kernel(
             if cx * cx + cy * cy + cz * cz > radius2[k] * dd:
                 continue
             t = float(FAR_WP)
-            nx = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
-            ny = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
-            nz = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+            nx = float(0.0)
+            ny = float(0.0)
+            nz = float(0.0)
             kd = kind[k]
             if kd == BOX_WP:
                 tnear = float(-FAR_WP)
                 tfar = float(FAR_WP)
-                ax = int(0)  # noqa: UP018 (a dynamic Warp variable)
-                dax = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+                ax = int(0)
+                dax = float(0.0)
                 for a in range(3):
                     # column a of R: R[i, a] at prims[env, k, 3 + 3 i + a]
                     r0 = prims[env, k, 3 + a]
@@ -146,7 +146,7 @@ def render_kernel(
                     tfar = wp.min(tfar, tmax)
                 if tnear <= tfar and tnear > 0.0:
                     t = tnear
-                    sign = float(1.0)  # noqa: UP018 (a dynamic Warp variable)
+                    sign = float(1.0)
                     if dax > 0.0:
                         sign = -1.0
                     nx = sign * prims[env, k, 3 + ax]
@@ -174,7 +174,7 @@ def render_kernel(
                 big_a = dd - da * da
                 big_b = b - ra * da
                 big_c = rr - ra * ra - r * r
-                w = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+                w = float(0.0)
                 if big_a > TINY_WP:
                     disc = big_b * big_b - big_a * big_c
                     if disc >= 0.0:

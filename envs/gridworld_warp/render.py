@@ -43,13 +43,13 @@ def cast_ray(walls: wp.array2d(dtype=wp.int32), px: float, py: float, dx: float,
     row = int(wp.floor(py))
     if is_blocked(walls, row, col):
         return 0.0
-    step_x = int(-1)  # noqa: UP018 (a dynamic Warp variable)
-    up_x = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    step_x = int(-1)
+    up_x = int(0)
     if dx > 0.0:
         step_x = 1
         up_x = 1
-    step_y = int(-1)  # noqa: UP018 (a dynamic Warp variable)
-    up_y = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    step_y = int(-1)
+    up_y = int(0)
     if dy > 0.0:
         step_y = 1
         up_y = 1

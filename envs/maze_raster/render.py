@@ -73,26 +73,26 @@ def cast_column(
     rdy = sn + cs * cx
     col = int(wp.floor(px))
     row = int(wp.floor(py))
-    step_x = int(-1)  # noqa: UP018 (a dynamic Warp variable)
-    up_x = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    step_x = int(-1)
+    up_x = int(0)
     if rdx > 0.0:
         step_x = 1
         up_x = 1
-    step_y = int(-1)  # noqa: UP018 (a dynamic Warp variable)
-    up_y = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    step_y = int(-1)
+    up_y = int(0)
     if rdy > 0.0:
         step_y = 1
         up_y = 1
     move_x = wp.abs(rdx) > TINY_WP
     move_y = wp.abs(rdy) > TINY_WP
-    inv_x = float(1.0)  # noqa: UP018 (a dynamic Warp variable)
+    inv_x = float(1.0)
     if move_x:
         inv_x = 1.0 / rdx
-    inv_y = float(1.0)  # noqa: UP018 (a dynamic Warp variable)
+    inv_y = float(1.0)
     if move_y:
         inv_y = 1.0 / rdy
-    depth = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
-    side = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    depth = float(0.0)
+    side = int(0)
     if not is_blocked(walls, row, col):
         for _it in range(height + width + 2):
             tx = float(INF_WP)
@@ -112,8 +112,8 @@ def cast_column(
             if is_blocked(walls, row, col):
                 break
     cell = wp.clamp(row, 0, height - 1) * width + wp.clamp(col, 0, width - 1)
-    face_k = int(0)  # noqa: UP018 (a dynamic Warp variable)
-    u = float(0.0)  # noqa: UP018 (a dynamic Warp variable)
+    face_k = int(0)
+    u = float(0.0)
     side_shade = float(X_SHADE_WP)
     if side == 0:
         if up_x == 0:
@@ -126,7 +126,7 @@ def cast_column(
         u = px + depth * rdx
         side_shade = float(Y_SHADE_WP)
     u = u - wp.floor(u)
-    seam = float(1.0)  # noqa: UP018 (a dynamic Warp variable)
+    seam = float(1.0)
     if u < SEAM_LO_WP or u > SEAM_HI_WP:
         seam = float(SEAM_SHADE_WP)
     shade = side_shade * seam / (1.0 + fog * depth)
@@ -135,7 +135,7 @@ def cast_column(
 
     # Nearest marker pillar in front of the wall.
     best_t = float(INF_WP)
-    best = int(-1)  # noqa: UP018 (a dynamic Warp variable)
+    best = int(-1)
     a = rdx * rdx + rdy * rdy
     for m in range(markers.shape[0]):
         ox = px - markers[m, 0]
@@ -174,7 +174,7 @@ def column_rows(
     ``marker_lo[r] <= mark_t <= d_row[r]``: a run of rows too, both tables decreasing down the image.
     """
     half = size // 2
-    k = int(0)  # noqa: UP018 (a dynamic Warp variable)
+    k = int(0)
     while k < half and depth < d_row[half + k]:
         k += 1
     mark_lo = int(size)
