@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+from learn.cli import start_command
 from learn.host import allocator
 
 COMMANDS = ("cnn", "crl", "envs", "goal_model")
@@ -22,4 +23,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    start_command()
     main()

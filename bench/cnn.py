@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from learn.cli import check_writable_file
+from learn.cli import check_writable_file, start_command
 from learn.host import allocator
 from learn.nets import ImageDecoder, NatureCNN
 
@@ -199,4 +199,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    start_command()
     main()

@@ -38,7 +38,7 @@ from pathlib import Path
 import jax
 
 import envs
-from learn.cli import check_writable_file
+from learn.cli import check_writable_file, start_command
 from learn.crl import preset
 from learn.crl.config import GOAL_MODES
 from learn.crl.sharding import host_device_flags, make_mesh
@@ -199,4 +199,5 @@ def compare_devices(args) -> dict:
 
 
 if __name__ == "__main__":
+    start_command()
     main()

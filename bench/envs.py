@@ -36,7 +36,7 @@ from pathlib import Path
 import jax
 
 from envs.rollout import random_policy, rollout
-from learn.cli import check_writable_file
+from learn.cli import check_writable_file, start_command
 from learn.crl.sharding import host_device_flags
 from learn.host import allocator
 
@@ -235,4 +235,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    start_command()
     main()

@@ -20,7 +20,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from learn.cli import check_writable_file
+from learn.cli import check_writable_file, start_command
 from learn.goals import make_goal_config, make_goal_space
 from learn.goals.train import default_config, make_data, make_env, make_update
 from learn.host import allocator
@@ -82,4 +82,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    start_command()
     main()

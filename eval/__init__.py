@@ -1,3 +1,2 @@
-# A `python -m` command of this package starts again with glibc's huge pages: importing `learn` does it
-# (learn/__init__.py, learn/host.py: PACKAGES), before any module of this package imports jax; imports do not.
-import learn  # noqa: F401
+"""The paper's evaluations and the demo (``python -m eval.<module>``; each command starts with
+``learn.cli.start_command``)."""

@@ -32,6 +32,7 @@ from eval.goal_eval import category_means
 from eval.gridworld_demo import env_figures
 from eval.novel_rewards import NovelRewardConfig
 from eval.novel_table import group_means_text
+from learn.cli import start_command
 
 
 def main(argv=None) -> None:
@@ -78,4 +79,5 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
+    start_command()
     main()

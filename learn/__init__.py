@@ -1,4 +1,3 @@
-# A `python -m` command of this package starts again with glibc's huge pages (learn/host.py); imports do not.
-from learn.host import restart_with_hugepages
-
-restart_with_hugepages()
+"""Goal spaces (``learn/goals/``), contrastive RL (``learn/crl/``) and what their commands share (``learn/cli.py``,
+``learn/host.py``). Importing it changes nothing in the process: a command's set-up happens where the command
+starts (``learn.cli.start_command``)."""

@@ -1,5 +1,9 @@
-"""What every command-line entry point of the project shares: refusals end with their reason, and output
-folders are checked before the work.
+"""What every command-line entry point of the project shares: it starts with the project's allocator, refusals end
+with their reason, and output folders are checked before the work.
+
+A command starts with :func:`start_command` (:func:`run_cli` calls it first): a ``python -m`` command of the
+project started without glibc's huge pages starts again with them (``learn/host.py``). Importing a module of the
+project never does (a notebook, pytest or a user's script keeps its process).
 
 A refusal is a ``ValueError`` (a bad flag, a folder that already holds a run, a checkpoint that does not fit):
 :func:`run_cli` prints ``error: <reason>`` as the last line and exits with status 2, without the traceback and
@@ -12,6 +16,8 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
+
+from learn.host import restart_with_hugepages
 
 
 def check_writable(out: Path) -> None:
@@ -32,9 +38,16 @@ def check_writable_file(path: Path) -> None:
     check_writable(Path(path).parent)
 
 
+def start_command() -> None:
+    """Where a command starts, before its work: a ``python -m`` command of the project starts again with glibc's
+    huge pages where ``learn.host.restart_with_hugepages`` says so (the process is replaced); else nothing."""
+    restart_with_hugepages()
+
+
 def run_cli(main: Callable[[], object]):
-    """Run ``main()``; on a ``ValueError`` print ``error: <reason>`` to stderr as the last line (on one line) and exit
-    with 2 (``C2A_TRACEBACK=1``: raise it, with its traceback)."""
+    """:func:`start_command`, then run ``main()``; on a ``ValueError`` print ``error: <reason>`` to stderr as the last
+    line (on one line) and exit with 2 (``C2A_TRACEBACK=1``: raise it, with its traceback)."""
+    start_command()
     try:
         return main()
     except ValueError as e:

@@ -4,13 +4,14 @@ XLA on the CPU allocates each call's large temporaries afresh, and glibc serves 
 kernel fills 4 KiB page by page: about 32,000 minor page faults per call of the Nature CNN's gradient at batch
 384. With ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` glibc asks for transparent huge pages on those mappings
 (``madvise``), the faults fall to a few hundred, and the CNN's forward + backward runs 1.65x faster; memory still
-goes back to the OS (``docs/architecture.md`` has the measurements and the alternatives weighed). The tunable is
-read when a process starts, so a command started without it starts again with it:
+goes back to the OS (``docs/performance.md`` has the measurements, ``docs/traps.md`` the alternatives weighed). The
+tunable is read when a process starts, so a command started without it starts again with it:
 
-- :func:`restart_with_hugepages` (called when the ``learn`` package is imported, which ``eval`` and ``bench``
-  import first) replaces the process by the same command line with the tunable set, once, and only when the process
-  was started as ``python -m <one of their modules>``: a library import (a notebook, pytest, a user's script) is
-  never restarted. ``C2A_HUGEPAGES=0`` keeps the default allocator; a ``GLIBC_TUNABLES`` that already names
+- :func:`restart_with_hugepages` (called where a command starts, ``learn.cli.start_command``, which ``run_cli``
+  calls first) replaces the process by the same command line with the tunable set, once, and only when the process
+  was started as ``python -m <one of their modules>``. Importing a module never restarts anything (a notebook,
+  pytest, a user's script); the price is that a restarted command imports its modules twice (about 2 s).
+  ``C2A_HUGEPAGES=0`` keeps the default allocator; a ``GLIBC_TUNABLES`` that already names
   ``glibc.malloc.hugetlb`` is left as it is.
 - :func:`allocator` says which allocator this process runs with; every benchmark writes it into its JSON.
 

@@ -83,3 +83,24 @@ def test_a_command_started_without_the_tunable_runs_with_it():
     expected = host.SETTING if host.hugepages_supported() else "default"
     assert _bench_allocator() == f"allocator: {expected}"
     assert _bench_allocator(C2A_HUGEPAGES="0") == "allocator: default"
+
+
+def test_the_restart_happens_where_a_command_starts_not_at_import(monkeypatch):
+    """``import learn`` (``eval``, ``bench``) restarts nothing, even in a ``python -m`` command of the project;
+    ``learn.cli.run_cli`` asks for the restart before the command's work."""
+    import importlib
+
+    import bench
+    import eval as eval_package
+    import learn
+    from learn import cli
+
+    calls = []
+    monkeypatch.setattr(sys, "orig_argv", [PY, "-m", "eval.paper"])
+    monkeypatch.setattr(host, "restart_with_hugepages", lambda: calls.append("restart"))
+    monkeypatch.setattr(cli, "restart_with_hugepages", lambda: calls.append("restart"))
+    for package in (learn, eval_package, bench):
+        importlib.reload(package)
+    assert calls == []
+    assert cli.run_cli(lambda: calls.append("work") or 7) == 7
+    assert calls == ["restart", "work"]
