@@ -15,6 +15,7 @@ COMMANDS = ("cnn", "crl", "envs", "goal_model")
 
 def main() -> None:
     """Print each benchmark command and this process's allocator."""
+    start_command()  # a command starts here (learn/cli.py)
     for name in COMMANDS:
         doc = ast.get_docstring(ast.parse((Path(__file__).parent / f"{name}.py").read_text())) or ""
         what = doc.split(": ``python -m")[0].strip()  # the docstring's own first words, without its usage
@@ -23,5 +24,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    start_command()
     main()

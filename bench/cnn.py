@@ -151,6 +151,7 @@ def bench_scan(batch: int, steps: int = 3) -> dict:
 
 def main(argv=None) -> dict:
     """CLI entry point."""
+    start_command()  # a command starts here (learn/cli.py)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=384)
     parser.add_argument("--decoder-batch", type=int, default=32, help="0: skip the decoder")
@@ -199,5 +200,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    start_command()
     main()

@@ -103,6 +103,7 @@ def row_name(goals: str, state_latent: bool | None, abstract_extra: bool | None 
 
 def main(argv=None) -> dict:
     """CLI entry point."""
+    start_command()  # a command starts here (learn/cli.py)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default=envs.DEFAULT_ENV, choices=sorted(envs.CONFIGS))
     parser.add_argument("--preset", default="cpu-small")
@@ -199,5 +200,4 @@ def compare_devices(args) -> dict:
 
 
 if __name__ == "__main__":
-    start_command()
     main()

@@ -205,6 +205,7 @@ def compare_devices(name: str, counts: list[int], rounds: int, anchor: bool = Tr
 
 
 def main(argv=None) -> dict:
+    start_command()  # a command starts here (learn/cli.py)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("env", choices=sorted(BENCHES))
     parser.add_argument("--out", type=Path, default=None, help="write the JSON here")
@@ -235,5 +236,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    start_command()
     main()

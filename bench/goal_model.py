@@ -57,6 +57,7 @@ def updates_per_second(kind: str, chunk: int = 20, repeats: int = 3, env_name: s
 
 
 def main(argv=None) -> dict:
+    start_command()  # a command starts here (learn/cli.py)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="gridworld", choices=sorted(DATA))
     parser.add_argument("--chunk", type=int, default=None, help="updates per timed call (default: 20; maze 4)")
@@ -82,5 +83,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    start_command()
     main()

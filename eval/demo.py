@@ -36,6 +36,7 @@ from learn.cli import start_command
 
 
 def main(argv=None) -> None:
+    start_command()  # a command starts here (learn/cli.py)
     parser = argparse.ArgumentParser(description="Run the demo pipeline and write its figures.")
     parser.add_argument("--out", type=Path, default=Path("runs/demo"))
     parser.add_argument("--quick", action="store_true", help="tiny sizes, to check the pipeline end to end")
@@ -79,5 +80,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    start_command()
     main()
