@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from learn.distributed import to_host
+from learn.distributed import is_key, to_host
 from learn.records import differences
 
 
@@ -60,24 +60,19 @@ def refuse_existing(out: Path, markers: tuple[str, ...], resume_hint: str = "") 
 
 
 # ------------------------------------------------------------------------------------------ whole train states
-def _is_key(x) -> bool:
-    """Whether the leaf ``x`` (an array or a ``ShapeDtypeStruct``) holds typed PRNG keys."""
-    return jax.dtypes.issubdtype(getattr(x, "dtype", None), jax.dtypes.prng_key)
-
-
 def state_to_tree(state) -> dict:
     """A flat ``{"00000": array}`` dict of the state's leaves (PRNG keys as their raw data) for orbax; leaves of
     size 0 (which orbax cannot save) are left out: their shape alone says what they are. Global arrays split over
     several processes are gathered first (every process calls this together and gets the whole state)."""
     leaves = jax.tree.leaves(to_host(state) if jax.process_count() > 1 else state)
-    tree = {f"{i:05d}": np.asarray(jax.random.key_data(x) if _is_key(x) else x) for i, x in enumerate(leaves)}
+    tree = {f"{i:05d}": np.asarray(jax.random.key_data(x) if is_key(x) else x) for i, x in enumerate(leaves)}
     return {k: v for k, v in tree.items() if v.size}
 
 
 def _templates(like) -> dict:
     out = {}
     for i, x in enumerate(jax.tree.leaves(like)):
-        raw = jax.eval_shape(jax.random.key_data, x) if _is_key(x) else x
+        raw = jax.eval_shape(jax.random.key_data, x) if is_key(x) else x
         out[f"{i:05d}"] = np.zeros(raw.shape, raw.dtype)
     return out
 
@@ -103,7 +98,7 @@ def tree_to_state(tree: dict, like):
             raise ValueError(f"checkpoint leaf {name} is {value.dtype}{list(value.shape)}, the state's "
                              f"{template[name].dtype}{list(template[name].shape)}: different config?")
         value = jnp.asarray(value)
-        if _is_key(ref):
+        if is_key(ref):
             value = jax.random.wrap_key_data(value)
             if value.dtype != ref.dtype:
                 raise ValueError(f"checkpoint leaf {name} holds {value.dtype} keys, the state {ref.dtype}")
