@@ -6,7 +6,7 @@
 - ``pixel_offsets``: the camera-plane coordinate ``(2 (i + 0.5) / S - 1) tan(fov / 2)`` of each of ``S`` pixel
   columns (or rows), the same for the maze's columns and FetchPush's pixel rays.
 - ``is_blocked``: whether a grid cell is a wall (or off the grid), for the two grid raycasters (GridWorld's LiDAR
-  and the maze's columns).
+  and the maze's columns); ``ray_setup``: the start of their grid traversal (DDA) along a ray.
 """
 
 from __future__ import annotations
@@ -35,6 +35,24 @@ def is_blocked(walls: wp.array2d(dtype=wp.int32), row: int, col: int) -> bool:
     if row < 0 or row >= walls.shape[0] or col < 0 or col >= walls.shape[1]:
         return True
     return walls[row, col] != 0
+
+
+@wp.func
+def ray_setup(px: float, py: float, dx: float, dy: float, tiny: float):
+    """The start of a grid traversal (DDA) from ``(px, py)`` along ``(dx, dy)``: the cell ``(col, row)``, the step
+    along each axis (``step_x, step_y``: +1 or -1), whether the next boundary is the cell's upper one (``up_x,
+    up_y``: 1 or 0), and whether the ray moves along each axis at all (``move_x, move_y``: ``|d| > tiny``)."""
+    step_x = int(-1)
+    up_x = int(0)
+    if dx > 0.0:
+        step_x = 1
+        up_x = 1
+    step_y = int(-1)
+    up_y = int(0)
+    if dy > 0.0:
+        step_y = 1
+        up_y = 1
+    return int(wp.floor(px)), int(wp.floor(py)), step_x, up_x, step_y, up_y, wp.abs(dx) > tiny, wp.abs(dy) > tiny
 
 
 def pack_rgb(rgb: np.ndarray) -> np.ndarray:

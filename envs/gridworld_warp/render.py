@@ -28,7 +28,7 @@ import numpy as np
 import warp as wp
 
 from envs.gridworld_warp.reference import TINY, check_lidar_args, ray_directions
-from envs.raster import is_blocked
+from envs.raster import is_blocked, ray_setup
 from envs.warp_setup import init_warp
 
 TINY_WP = wp.constant(TINY)
@@ -39,22 +39,9 @@ INF_WP = wp.constant(1.0e30)
 def cast_ray(walls: wp.array2d(dtype=wp.int32), px: float, py: float, dx: float, dy: float, max_range: float):
     """Distance from ``(px, py)`` along ``(dx, dy)`` to the first wall cell or the grid's edge, at most
     ``max_range``; 0 from inside a wall or outside the grid."""
-    col = int(wp.floor(px))
-    row = int(wp.floor(py))
+    col, row, step_x, up_x, step_y, up_y, move_x, move_y = ray_setup(px, py, dx, dy, TINY_WP)
     if is_blocked(walls, row, col):
         return 0.0
-    step_x = int(-1)
-    up_x = int(0)
-    if dx > 0.0:
-        step_x = 1
-        up_x = 1
-    step_y = int(-1)
-    up_y = int(0)
-    if dy > 0.0:
-        step_y = 1
-        up_y = 1
-    move_x = wp.abs(dx) > TINY_WP
-    move_y = wp.abs(dy) > TINY_WP
     tx = float(INF_WP)
     ty = float(INF_WP)
     if move_x:

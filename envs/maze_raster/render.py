@@ -37,7 +37,7 @@ import warp as wp
 
 from envs.maze_raster.reference import INF, SEAM_HI, SEAM_LO, TINY, check_pose, pose_trig
 from envs.maze_raster.scene import SEAM_SHADE, X_FACE_SHADE, Y_FACE_SHADE, Scene
-from envs.raster import is_blocked, pack, store_word
+from envs.raster import is_blocked, pack, ray_setup, store_word
 from envs.warp_setup import init_warp
 
 TINY_WP = wp.constant(TINY)
@@ -71,20 +71,7 @@ def cast_column(
     cx = cam_x[j]
     rdx = cs - sn * cx
     rdy = sn + cs * cx
-    col = int(wp.floor(px))
-    row = int(wp.floor(py))
-    step_x = int(-1)
-    up_x = int(0)
-    if rdx > 0.0:
-        step_x = 1
-        up_x = 1
-    step_y = int(-1)
-    up_y = int(0)
-    if rdy > 0.0:
-        step_y = 1
-        up_y = 1
-    move_x = wp.abs(rdx) > TINY_WP
-    move_y = wp.abs(rdy) > TINY_WP
+    col, row, step_x, up_x, step_y, up_y, move_x, move_y = ray_setup(px, py, rdx, rdy, TINY_WP)
     inv_x = float(1.0)
     if move_x:
         inv_x = 1.0 / rdx
