@@ -35,12 +35,15 @@ from learn.records import read_record
 
 def curve_point(env, space, params, step: int, diagnostics: dict, key, num_train: int, num_test: int) -> dict:
     """One point of the curve: ``update``, ``codes`` (distinct single-observation codes), ``heldout`` (pair accuracy
-    per kind and overall), ``auc`` (mean reward-encoding AUC per reward category), ``probe`` (the same means of the
-    linear probe of the space's single-observation goals: what they hold) and ``rewards`` (each reward's AUC)."""
+    per kind and overall, and the same with ``x`` shuffled among pairs of its kind and length), ``confident_codes``
+    and ``code_entropy`` (spaces with categorical codes), ``auc`` (mean reward-encoding AUC per reward category),
+    ``probe`` (the same means of the linear probe of the space's single-observation goals: what they hold) and
+    ``rewards`` (each reward's AUC)."""
     method = RewardEncodingConfig(method="join") if space.exact_join else None
     table = reward_encoding(env, {space.kind: (space, params, method)}, key, num_train, num_test)
     probes = {r: {"category": row["category"], space.kind: row["probe"][space.kind]} for r, row in table.items()}
     return {"update": step, "codes": diagnostics["distinct_single_codes"],
+            "confident_codes": diagnostics.get("confident_codes"), "code_entropy": diagnostics.get("code_entropy"),
             "observations": diagnostics["distinct_observations"], "heldout": diagnostics["heldout_pairs"],
             "auc": {cat: means[space.kind] for cat, means in category_means(table, [space.kind]).items()},
             "probe": {cat: means[space.kind] for cat, means in category_means(probes, [space.kind]).items()},
@@ -51,12 +54,15 @@ def plot_curve(curve: list[dict], path: Path, title: str, warmup_updates: int | 
     """Distinct codes, held-out accuracy and reward AUC per category against updates."""
     steps = [p["update"] for p in curve]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    axes[0].plot(steps, [p["codes"] for p in curve], marker="o")
+    axes[0].plot(steps, [p["codes"] for p in curve], marker="o", label="argmax")
+    if all(p.get("confident_codes") is not None for p in curve):  # spaces with categorical codes
+        axes[0].plot(steps, [p["confident_codes"] for p in curve], marker="o", label="confident (top prob > 0.5)")
+        axes[0].legend(fontsize=7)
     axes[0].set_title(f"distinct codes (of {curve[-1]['observations']} observations)")
     accuracy = curve[0]["heldout"] or {}
-    for kind in (k for k in accuracy if k.startswith("acc")):  # pos_fraction is the pairs' balance, not a score
+    for kind in ("acc", "shuffled_acc") if "shuffled_acc" in accuracy else (k for k in accuracy if k.startswith("acc")):
         axes[1].plot(steps, [(p["heldout"] or {}).get(kind) for p in curve], marker=".", label=kind)
-    axes[1].set_title("held-out pair accuracy")
+    axes[1].set_title("held-out pair accuracy (x shuffled: structure alone)")
     axes[1].legend(fontsize=7)
     for cat in curve[0]["auc"]:
         line = axes[2].plot(steps, [p["auc"][cat] for p in curve], marker="o", label=cat)[0]

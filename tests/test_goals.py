@@ -26,9 +26,9 @@ from learn.goals import (
     make_goal_config,
     make_goal_space,
 )
-from learn.goals.diagnostics import heldout_pair_metrics, single_goals
+from learn.goals.diagnostics import code_statistics, heldout_pair_metrics, shuffle_within_groups, single_goals
 from learn.goals.labels import content_ids, trajectory_ids
-from learn.goals.paper import PaperNet, straight_through, usage_deficit
+from learn.goals.paper import PaperNet, categorical_kl, free_bits_kl, mix_uniform, straight_through, usage_deficit
 from learn.goals.train import TrainConfig, make_update
 from learn.metrics import linear_probe_auc, roc_auc
 
@@ -61,10 +61,15 @@ def test_pair_labels_are_exact_containment(seed, num_values):
         assert idx.min() >= 0 and idx.max() < NUM_TRAJ * LENGTH
 
 
+UNBALANCED = PairSampler(PairConfig(max_x=8, max_y=24, max_pieces=6, balanced=False))
+sample_unbalanced = jax.jit(lambda key, ids: UNBALANCED(key, ids, 256))
+DISTINCT_IDS = np.arange(NUM_TRAJ * LENGTH, dtype=np.int32).reshape(NUM_TRAJ, LENGTH)
+
+
 def test_pair_kinds_with_distinct_observations():
-    """With no repeated observations the kinds have their intended labels, and segments stay in one trajectory."""
-    ids = np.arange(NUM_TRAJ * LENGTH, dtype=np.int32).reshape(NUM_TRAJ, LENGTH)
-    p = jax.tree.map(np.asarray, sample_pairs(jax.random.key(0), ids))
+    """With no repeated observations the kinds have their intended labels (unbalanced: the positive-built kinds
+    always positive), and segments stay in one trajectory."""
+    p = jax.tree.map(np.asarray, sample_unbalanced(jax.random.key(0), DISTINCT_IDS))
     label = {name: p.label[p.kind == i] for i, name in enumerate(KINDS)}
     for name in ("subsegment", "composite"):
         assert label[name].size and (label[name] == 1).all(), name
@@ -72,14 +77,51 @@ def test_pair_kinds_with_distinct_observations():
         assert label[name].size and (label[name] == 0).all(), name
     for name in ("bag", "single"):
         assert 0.3 < label[name].mean() < 0.8, name
-    sub = p.kind == KINDS.index("subsegment")
-    xi, xm = p.x_idx[sub], p.x_mask[sub]
-    for row, m in zip(xi, xm):
-        seg = row[m]
-        assert len(set(seg // LENGTH)) == 1 and np.all(np.diff(seg) == 1)
+    for sample in (sample_unbalanced, sample_pairs):
+        q = jax.tree.map(np.asarray, sample(jax.random.key(0), DISTINCT_IDS))
+        for which in ("x", "y"):
+            idx, mask = getattr(q, f"{which}_idx"), getattr(q, f"{which}_mask")
+            sub = q.kind == KINDS.index("subsegment")
+            for row, m in zip(idx[sub], mask[sub]):
+                seg = row[m]
+                assert len(set(seg // LENGTH)) == 1 and np.all(np.diff(seg) == 1), "a segment of one trajectory"
     lengths_x = p.x_mask.sum(1)[p.kind == KINDS.index("cross")]
     lengths_y = p.y_mask.sum(1)[p.kind == KINDS.index("cross")]
     assert np.mean(lengths_x == lengths_y) > 0.4, "half the cross-trajectory negatives are length-matched"
+
+
+def test_balanced_pairs_leave_only_content_to_decide():
+    """Balanced (the default): in every positive-built kind, a positive and a negative share each bucket of kind
+    and lengths, so a rule of kind and lengths alone is at chance there, while the unbalanced sampler's
+    ``subsegment`` and ``composite`` are decided by their kind alone."""
+    key = jax.random.key(3)
+    p = jax.tree.map(np.asarray, jax.jit(lambda k, i: SAMPLER(k, i, 8192))(key, DISTINCT_IDS))
+    q = jax.tree.map(np.asarray, jax.jit(lambda k, i: UNBALANCED(k, i, 8192))(key, DISTINCT_IDS))
+
+    def best_structural_accuracy(pairs, kind):  # the best labelling by x's length, or by y's
+        rows = pairs.kind == KINDS.index(kind)
+        label = pairs.label[rows]
+        accuracies = []
+        for bucket in (pairs.x_mask.sum(1)[rows], pairs.y_mask.sum(1)[rows]):
+            right = sum(max(label[bucket == b].sum(), (1 - label[bucket == b]).sum()) for b in np.unique(bucket))
+            accuracies.append(right / rows.sum())
+        return max(accuracies), label.mean()
+
+    for kind in ("subsegment", "composite", "bag", "single"):
+        acc, positives = best_structural_accuracy(p, kind)
+        assert 0.4 <= positives <= 0.6, (kind, positives)
+        assert acc <= 0.6, (kind, acc)
+    for kind in ("subsegment", "composite"):
+        assert best_structural_accuracy(q, kind)[0] == 1.0, kind
+
+
+def test_shuffle_within_groups_moves_rows_only_inside_their_group():
+    groups = np.array([0, 0, 1, 1, 1, 2, 0, 3, 3])
+    perm = shuffle_within_groups(jax.random.key(0), groups)
+    assert sorted(perm) == list(range(len(groups)))
+    np.testing.assert_array_equal(groups[perm], groups)
+    moved = perm != np.arange(len(groups))
+    np.testing.assert_array_equal(moved, np.bincount(groups)[groups] > 1)
 
 
 def test_pair_config_validates():
@@ -130,7 +172,7 @@ def small_config(kind, **kw):
     extra = {"lattice": dict(lattice_dim=64), "paper": dict(gru_size=64, warmup_env_steps=0)}.get(kind)
     if extra is None:
         return make_goal_config(kind, **kw)
-    return make_goal_config(kind, **common, **extra, **kw)
+    return make_goal_config(kind, **{**common, **extra, **kw})
 
 
 def train_small(kind, updates, seed=0, **kw):
@@ -152,7 +194,8 @@ def lattice():
 
 @pytest.fixture(scope="module")
 def paper():
-    return train_small("paper", 300)
+    """The paper space with a warm-up of 100 updates (reconstruction; the free-bits bound loosening to ln 16)."""
+    return train_small("paper", 600, warmup_env_steps=100 * 16)
 
 
 def test_lattice_learns_the_subset_relation(lattice):
@@ -162,11 +205,14 @@ def test_lattice_learns_the_subset_relation(lattice):
     assert metrics["acc"] >= 0.9, metrics
 
 
-def test_paper_space_learns_above_chance(paper):
-    space, params, _ = paper
+def test_paper_space_reads_content(paper):
+    """On balanced held-out pairs the paper's energy beats its accuracy with ``x`` shuffled among the pairs of its
+    kind and length (what the pairs' structure alone gives) by a clear margin, and its codes tell the cells apart."""
+    space, params, cell_obs = paper
     obs, ids, _ = ring_walks(jax.random.key(99), 100)
     metrics = heldout_pair_metrics(space, params, jax.random.key(5), obs, ids, n=1024)
-    assert metrics["acc"] >= 0.65, metrics
+    assert metrics["acc"] >= 0.7 and metrics["content_margin"] >= 0.15, metrics
+    assert code_statistics(space, params, cell_obs)["confident_codes"] >= NUM_CELLS // 2
 
 
 def test_paper_codes_are_one_hot_and_straight_through_has_gradients(paper):
@@ -266,6 +312,74 @@ def test_usage_deficit():
     np.testing.assert_allclose(usage_deficit(uniform), 0.0, atol=1e-5)
     collapsed = jnp.broadcast_to(jnp.array([50.0, 0, 0, 0]), (4, 3, 4))
     np.testing.assert_allclose(usage_deficit(collapsed), 3 * np.log(4), rtol=1e-4)
+
+
+def test_free_bits_kl_costs_nothing_below_its_bound_and_the_uniform_mix_keeps_every_class():
+    logits = jnp.array([[[3.0, 0.0, 0.0, 0.0], [0.1, 0.0, 0.0, 0.0]]])  # f32[1, 2, 4]: one peaked, one near-flat
+    kl = np.asarray(categorical_kl(logits))[0]
+    p = np.asarray(jax.nn.softmax(logits, axis=-1))[0]
+    np.testing.assert_allclose(kl, np.sum(p * np.log(p * 4), axis=-1), rtol=1e-3)
+    bound = float((kl[0] + kl[1]) / 2)  # between the two
+    np.testing.assert_allclose(free_bits_kl(logits, bound), kl[0] + bound, rtol=1e-5)
+    grad = np.asarray(jax.grad(lambda z: free_bits_kl(z, bound))(logits))[0]
+    assert np.abs(grad[0]).max() > 0 and np.abs(grad[1]).max() == 0, "no gradient below the bound"
+    mixed = np.exp(np.asarray(mix_uniform(jnp.array([[80.0, 0.0, 0.0, 0.0]]), 0.01)))
+    np.testing.assert_allclose(mixed.sum(), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(mixed[0, 1:], 0.01 / 4, rtol=1e-3)
+    with pytest.raises(ValueError, match="kl_free_nats"):
+        PaperConfig(num_classes=4, kl_free_nats=1.5)
+    with pytest.raises(ValueError, match="recon_reduction"):
+        PaperConfig(recon_reduction="median")
+
+
+def test_warmup_bound_grows_and_stays_while_reconstruction_stops():
+    space = make_goal_space(PaperConfig(warmup_env_steps=1000, kl_free_nats=1.2), (OBS_DIM,))
+    at = {s: [float(v) for v in space.warmup_weights(jnp.int32(s))] for s in (0, 500, 999, 1000, 5000)}
+    assert at[0] == [1.0, 1.0, 0.0] and at[500][2] == pytest.approx(0.6) and at[5000] == [0.0, 1.0, pytest.approx(1.2)]
+    default = make_goal_space(PaperConfig(warmup_env_steps=1000), (OBS_DIM,))
+    assert float(default.warmup_weights(jnp.int32(1000))[2]) == pytest.approx(np.log(16))  # the constraint is gone
+    fade = make_goal_space(PaperConfig(warmup_env_steps=1000, kl_schedule="fade", recon_after_warmup=0.1), (OBS_DIM,))
+    assert [float(v) for v in fade.warmup_weights(jnp.int32(500))] == [1.0, 0.5, 0.0]
+    assert [float(v) for v in fade.warmup_weights(jnp.int32(2000))] == [pytest.approx(0.1), 0.0, 0.0]
+
+
+def test_code_statistics_count_only_confident_codes(paper):
+    space, params, cell_obs = paper
+    stats = code_statistics(space, params, cell_obs)
+    assert 0 <= stats["confident_codes"] <= NUM_CELLS and 0 < stats["code_max_prob"] <= 1
+    assert 0 <= stats["code_entropy"] <= np.log(16) + 1e-5
+    # Uniform categoricals (a head whose last layer is zero): every argmax a tie, no confident code.
+    head = dict(params["params"]["head"])
+    last = f"Dense_{len(head) - 1}"
+    head[last] = jax.tree.map(jnp.zeros_like, head[last])
+    zeroed = {"params": {**params["params"], "head": head}}
+    flat_stats = code_statistics(space, zeroed, cell_obs)
+    assert flat_stats["confident_codes"] == 0 and flat_stats["code_entropy"] == pytest.approx(np.log(16), rel=1e-5)
+    assert code_statistics(make_goal_space(LatticeConfig(lattice_dim=8), (OBS_DIM,)), {}, cell_obs) == {}
+
+
+@pytest.fixture(scope="module")
+def paper_few_codes():
+    """A paper space with 4 categoricals of 4 classes (256 codes: few enough to search exhaustively)."""
+    return train_small("paper", 300, num_categoricals=4, num_classes=4)
+
+
+def test_gradient_join_and_meet_reach_the_best_codes_of_an_exhaustive_search(paper_few_codes):
+    """On a trained space of 256 codes, the gradient join and meet of sets of neighbouring cells reach at least 90 %
+    of the way from the worst to the best objective over every code (``sum_i log E(g_i, g)``, and ``E(g, g_i)``)."""
+    space, params, cell_obs = paper_few_codes
+    codes = jax.nn.one_hot(jnp.stack(jnp.meshgrid(*[jnp.arange(4)] * 4, indexing="ij"), -1).reshape(-1, 4), 4)
+    codes = codes.reshape(256, 16)  # f32[256, G]: every code
+    reached = []
+    for start in range(0, NUM_CELLS, 4):
+        g = single_goals(space, params, cell_obs[start : start + 3])  # three neighbouring cells
+        for op, up in (("join", True), ("meet", False)):
+            best, _ = getattr(space, op)(params, g, jax.random.key(start))
+            pairs = (g[None], codes[:, None]) if up else (codes[:, None], g[None])
+            every = np.asarray(space.log_energy(params, *pairs)[0].sum(1))  # f32[256]
+            found = float(space.log_energy(params, *((g, best[None]) if up else (best[None], g)))[0].sum())
+            reached.append((found - every.min()) / max(every.max() - every.min(), 1e-9))
+    assert min(reached) >= 0.9, reached
 
 
 # ------------------------------------------------------------------------------------------------- labels

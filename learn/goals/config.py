@@ -9,9 +9,10 @@ project's order embedding, beyond the paper), ``paper`` (the paper's GRU + discr
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar
+import math
+from typing import ClassVar, Literal
 
-from envs.checks import check_bool, check_float, check_int, check_positive, check_positive_int, set_field
+from envs.checks import check_bool, check_choice, check_float, check_int, check_positive, check_positive_int, set_field
 from learn.goals.pairs import PairConfig
 from learn.records import config_record, from_record
 
@@ -73,12 +74,34 @@ class PaperConfig(_Trained):
     energy_layers: int = 3
     """Layers of the energy MLP ``[x, y] -> 1`` (hidden ones of width ``hidden``)."""
     warmup_env_steps: int = 50_000
-    """Env steps of the warm-up phase (reconstruction and a loosening KL to uniform), paper A.4."""
+    """Env steps of the warm-up phase (reconstruction, and the KL constraint that loosens), paper A.4: 50,000 env
+    steps, 3,125 updates at ``env_steps_per_update`` 16."""
     env_steps_per_update: int = 16
     """How many env steps one update stands for (paper: one update every 16 env steps)."""
     recon_weight: float = 1.0
+    """Weight of the reconstruction of single observations from their codes during the warm-up."""
+    recon_reduction: Literal["sum", "mean"] = "sum"
+    """``sum``: the reconstruction is a unit-variance Gaussian log-likelihood summed over observation dimensions
+    (the discrete VAE's that the paper cites); ``mean``: a mean squared error (32 times weaker on GridWorld's
+    LiDAR, thousands of times on 64x64 images)."""
+    recon_after_warmup: float = 0.0
+    """Weight of the reconstruction after the warm-up (0, the paper's: it switches to contrastive learning alone;
+    above 0 is a departure from the paper)."""
+    kl_schedule: Literal["free_bits", "fade"] = "free_bits"
+    """How the KL constraint to uniform loosens over the warm-up: ``free_bits``, a per-categorical bound on
+    ``KL(q || uniform)`` below which it costs nothing, growing from 0 to ``kl_free_nats`` over the warm-up and kept
+    after it (the paper bounds its policy's KL the same way); ``fade``, the KL at weight ``kl_weight`` fading
+    linearly to 0 over the warm-up (it holds the codes uniform until its weight is small)."""
     kl_weight: float = 1.0
-    """Initial weight of KL(q || uniform); decays linearly to 0 over the warm-up."""
+    """Weight of the KL term (``fade``: its initial weight)."""
+    kl_free_nats: float | None = None
+    """``free_bits``: the bound (nats per categorical, at most ``ln num_classes``) reached at the end of the
+    warm-up; ``None``: ``ln num_classes``, the largest KL a categorical can have, so that the constraint is gone
+    once the warm-up ends (a bound of 1 nat held every categorical near a top probability of 0.3 and the energy
+    never read the codes' content: ``docs/results/paper_space.md``)."""
+    unimix: float = 0.01
+    """Share of the uniform distribution mixed into every categorical (sampling, the KL and the codes' gradient):
+    keeps the straight-through gradient ``p (1 - p)`` from vanishing on saturated categoricals."""
     usage_weight: float = 0.0
     """Weight of a penalty on low entropy of the batch-averaged code usage of each categorical (0 in the paper;
     the ``paper_usage`` variant sets it): ``sum_c (log K - H(mean_n q_nc))``, for the whole run."""
@@ -97,9 +120,22 @@ class PaperConfig(_Trained):
             set_field(self, what, check_positive_int(what, getattr(self, what)))
         set_field(self, "energy_layers", check_int("energy_layers", self.energy_layers, 2))
         set_field(self, "warmup_env_steps", check_int("warmup_env_steps", self.warmup_env_steps, 0))
-        for what in ("recon_weight", "kl_weight", "usage_weight", "join_minimality"):
+        for what in ("recon_weight", "recon_after_warmup", "kl_weight", "usage_weight", "join_minimality"):
             set_field(self, what, check_float(what, getattr(self, what), 0.0))
+        if self.kl_free_nats is not None:
+            set_field(self, "kl_free_nats", check_float("kl_free_nats", self.kl_free_nats, 0.0))
+        check_choice("recon_reduction", self.recon_reduction, ("sum", "mean"))
+        check_choice("kl_schedule", self.kl_schedule, ("free_bits", "fade"))
+        if self.kl_free_nats is not None and self.kl_free_nats > math.log(self.num_classes):
+            raise ValueError(f"kl_free_nats ({self.kl_free_nats}) exceeds ln num_classes "
+                             f"({math.log(self.num_classes):.3f}), the largest KL a categorical can have")
+        set_field(self, "unimix", check_float("unimix", self.unimix, 0.0, 1.0, high_open=True))
         set_field(self, "join_lr", check_positive("join_lr", self.join_lr))
+
+    @property
+    def kl_bound(self) -> float:
+        """The free-bits bound reached at the end of the warm-up (``kl_free_nats``, or ``ln num_classes``)."""
+        return math.log(self.num_classes) if self.kl_free_nats is None else self.kl_free_nats
 
     @property
     def goal_dim(self) -> int:

@@ -2,7 +2,13 @@
 
 For any env (they need only held-out trajectories with the training labelling's ids):
 
-- held-out pair accuracy, per pair kind (deterministic encodings of pairs from held-out trajectories);
+- held-out pair accuracy, per pair kind (deterministic encodings of pairs from held-out trajectories), and the
+  same accuracy with every ``x`` goal shuffled among the pairs of its kind and length (``shuffled_acc``): an energy
+  that decides from the pair's structure rather than from ``x``'s content scores the same either way, so
+  ``content_margin = acc - shuffled_acc`` says how much of the accuracy the content of ``x`` earns;
+- the spaces with categorical codes (``code_probs``): confident codes (an observation's code counted from the
+  categoricals whose top probability exceeds 0.5, so uniform ties do not count), the mean entropy and top
+  probability of the categoricals;
 - distinct codes over single observations against distinct ids (collapse shows as few codes).
 
 Where the env has a probe world (``Env.probe_world``: one probe observation per state id, with its room:
@@ -22,6 +28,7 @@ import numpy as np
 
 from envs.core import ProbeWorld
 from learn.goals.base import pair_metrics
+from learn.goals.pairs import KINDS
 from learn.metrics import roc_auc
 
 EMBED_CHUNK = 1024
@@ -80,12 +87,49 @@ def encode_pairs(space, params, traj_obs: jax.Array, pairs) -> tuple[jax.Array, 
     return jnp.concatenate(gx), jnp.concatenate(gy)
 
 
+def shuffle_within_groups(key, groups: np.ndarray) -> np.ndarray:
+    """``int[N]``: a permutation of ``range(N)`` that moves every row to another row of its group (``groups:
+    int[N]``; a group of one row keeps it): a random cycle through each group's rows."""
+    rng = np.random.default_rng(int(jax.random.randint(key, (), 0, 2**31 - 1)))
+    perm = np.arange(len(groups))
+    for g in np.unique(groups):
+        rows = rng.permutation(np.flatnonzero(groups == g))
+        perm[rows] = np.roll(rows, 1)
+    return perm
+
+
 def heldout_pair_metrics(space, params, key, traj_obs, traj_ids, n: int = 2048) -> dict:
     """Accuracy per pair kind of the deterministic goals on pairs from ``traj_obs`` (not seen in training), drawn
-    by the space's own sampler and labelled by ``traj_ids``."""
-    pairs = jitted_method(space.sampler, "sampler")(key, jnp.asarray(traj_ids), n)
+    by the space's own sampler and labelled by ``traj_ids``; ``shuffled_acc`` (and per kind ``shuffled_acc_<kind>``)
+    the accuracy against the same labels with each ``x`` goal moved to another pair of its kind and ``x`` length,
+    and ``content_margin`` the difference."""
+    k_pairs, k_shuffle = jax.random.split(key)
+    pairs = jitted_method(space.sampler, "sampler")(k_pairs, jnp.asarray(traj_ids), n)
     gx, gy = encode_pairs(space, params, traj_obs, pairs)
-    return {k: float(v) for k, v in pair_metrics(jitted_method(space, "energy")(params, gx, gy), pairs).items()}
+    energy = jitted_method(space, "energy")
+    result = {k: float(v) for k, v in pair_metrics(energy(params, gx, gy), pairs).items()}
+    groups = np.asarray(pairs.kind) * (pairs.x_mask.shape[1] + 1) + np.asarray(pairs.x_mask.sum(axis=1))
+    perm = shuffle_within_groups(k_shuffle, groups)
+    shuffled = pair_metrics(energy(params, gx[perm], gy), pairs)
+    result.update({f"shuffled_{k}": float(v) for k, v in shuffled.items() if k == "acc" or k[4:] in KINDS})
+    result["content_margin"] = result["acc"] - result["shuffled_acc"]
+    return result
+
+
+def code_statistics(space, params, obs: jax.Array) -> dict:
+    """For a space with categorical codes (``space.code_probs``): over single observations ``obs: [N, ...]``, the
+    number of distinct confident codes (per observation, each categorical's argmax where its top probability
+    exceeds 0.5, else undecided; the code of no confident categorical is not counted), and the categoricals' mean
+    entropy (nats) and mean top probability. ``{}`` for other spaces."""
+    if not hasattr(space, "code_probs"):
+        return {}
+    probs = np.asarray(_chunked(jitted_method(space, "code_probs"), params, obs))  # f32[N, C, K]
+    top = probs.max(axis=-1)  # f32[N, C]
+    code = np.where(top > 0.5, probs.argmax(axis=-1), -1)  # int[N, C]
+    decided = code[(code >= 0).any(axis=1)]
+    entropy = -np.sum(probs * np.log(np.maximum(probs, 1e-12)), axis=-1)
+    return {"confident_codes": int(len(np.unique(decided, axis=0))), "code_entropy": float(entropy.mean()),
+            "code_max_prob": float(top.mean())}  # fmt: skip
 
 
 def distinct_codes(goals: np.ndarray, decimals: int = 3) -> int:
@@ -157,6 +201,7 @@ def run_diagnostics(space, params, world: ProbeWorld | None, traj_obs, traj_ids,
         distinct_single_codes=distinct_codes(goals),
         num_ids=int(len(probes)),
         distinct_observations=distinct_codes(np.asarray(probes).reshape(len(probes), -1), 5),
+        **code_statistics(space, params, probes),
     )
     if world is not None:
         result["bag_auc"] = bag_auc(space, params, world, k2, goals=goals)

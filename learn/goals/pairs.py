@@ -18,6 +18,15 @@ Kinds of pair (paper Figure 2, plus the two the prototypes found necessary):
                   possibly sharing some with ``y`` (negative)
 ``single``        ``x`` one observation, from inside ``y`` (positive) or from anywhere (mostly negative)
 ================  ==========================================================================================
+
+Balanced labels (``PairConfig.balanced``, the default): in every kind built as a positive (``subsegment``,
+``composite``, ``bag``, ``single``), half the rows keep their ``y`` but have their ``x`` *relocated*: the same
+pieces, of the same lengths, each moved to a uniformly drawn trajectory and start (a ``bag`` keeps its first piece
+in place half the time: a partial overlap). A positive and its relocated twin share the kind, both lengths and
+``y`` itself, so nothing but the content of ``x`` against ``y`` tells them apart: an energy that reads only the
+pair's structure (kind, lengths, the code statistics they leave) is at chance on them. Without balancing, the
+paper's energy solved the pairs from structure alone (its accuracy was the same with ``x`` shuffled among pairs of
+its kind and length) and its encoder collapsed to one code.
 """
 
 from __future__ import annotations
@@ -46,6 +55,10 @@ class PairConfig:
     """Longest piece in a bag."""
     weights: tuple[float, ...] = (1.0, 1.0, 0.5, 1.0, 1.0, 1.5, 1.5)
     """One weight per kind, in the order of ``KINDS``."""
+    balanced: bool = True
+    """Every positive-built kind's odd rows get a relocated ``x`` (module docstring), so that within every kind and
+    pair of lengths only content decides the label. ``False``: the unbalanced sampler (``subsegment`` and
+    ``composite`` always positive, ``bag`` negatives drawn afresh with other piece counts)."""
 
     def __post_init__(self):
         for what in ("max_x", "max_y", "max_pieces", "bag_piece"):
@@ -58,6 +71,8 @@ class PairConfig:
             raise ValueError("max_pieces must be at least 2")
         if len(self.weights) != len(KINDS) or any(w < 0 for w in self.weights) or sum(self.weights) <= 0:
             raise ValueError(f"weights must be {len(KINDS)} non-negative numbers (for {KINDS}), not all 0")
+        if not isinstance(self.balanced, bool):
+            raise ValueError(f"balanced must be a bool, got {self.balanced!r}")
 
     def counts(self, n: int) -> tuple[int, ...]:
         """Pairs of each kind in a batch of ``n`` (rounded; the first kind with weight takes the rest)."""
@@ -117,6 +132,24 @@ def _one(traj, start, length, k):
     return Pieces(pad(traj), pad(start), pad(length))
 
 
+def relocate(key, pieces: Pieces, num_traj: int, traj_len: int, keep_first=None) -> Pieces:
+    """``pieces`` with every piece moved to a uniform trajectory and start (lengths kept); rows where ``keep_first:
+    bool[n]`` is set keep their first piece where it was."""
+    k1, k2 = jax.random.split(key)
+    shape = pieces.length.shape
+    traj = _randint(k1, shape, 0, num_traj)
+    start = _randint(k2, shape, 0, traj_len - jnp.maximum(pieces.length, 1) + 1)
+    if keep_first is not None:
+        first = keep_first[:, None] & (jnp.arange(shape[1])[None, :] == 0)
+        traj, start = jnp.where(first, pieces.traj, traj), jnp.where(first, pieces.start, start)
+    return Pieces(traj, start, pieces.length)
+
+
+def _odd_rows(n: int) -> jax.Array:
+    """``bool[n, 1]``: the rows that get a relocated ``x``."""
+    return (jnp.arange(n) % 2 == 1)[:, None]
+
+
 def _segments(key, n, num_traj, traj_len, lengths):
     """One random segment per row of the given ``lengths: int32[n]``, in a random trajectory."""
     k1, k2 = jax.random.split(key)
@@ -160,7 +193,14 @@ class PairSampler:
         traj, sy = _segments(k2, n, num_traj, traj_len, ly)
         lx = _randint(k3, (n,), 1, jnp.minimum(ly, cfg.max_x) + 1)
         sx = sy + _randint(k4, (n,), 0, ly - lx + 1)
-        return _one(traj, sx, lx, k), _one(traj, sy, ly, k)
+        return self._balance(key, _one(traj, sx, lx, k), num_traj, traj_len), _one(traj, sy, ly, k)
+
+    def _balance(self, key, x: Pieces, num_traj: int, traj_len: int, keep_first=None) -> Pieces:
+        """``x`` with its odd rows relocated, where the config balances labels."""
+        if not self.config.balanced:
+            return x
+        moved = relocate(jax.random.fold_in(key, 7), x, num_traj, traj_len, keep_first)
+        return jax.tree.map(lambda a, b: jnp.where(_odd_rows(a.shape[0]), b, a), x, moved)
 
     def _composite(self, key, n, num_traj, traj_len):
         cfg, k = self.config, self.config.max_pieces
@@ -182,7 +222,7 @@ class PairSampler:
             start=jnp.where(is_x, sx[:, None], other_start),
             length=jnp.where(used, jnp.where(is_x, lx[:, None], other_len), 0),
         )
-        return _one(traj, sx, lx, k), y
+        return self._balance(key, _one(traj, sx, lx, k), num_traj, traj_len), y
 
     def _reversed(self, key, n, num_traj, traj_len):
         cfg, k = self.config, self.config.max_pieces
@@ -247,9 +287,12 @@ class PairSampler:
         order = jnp.argsort(~pick, axis=1, stable=True)  # picked pieces first
         gather = lambda a: jnp.take_along_axis(a, order, axis=1)
         x_pos = Pieces(gather(y.traj), gather(y.start), jnp.where(gather(pick), gather(y.length), 0))
+        share = jax.random.bernoulli(k6, 0.5, (n,))
+        if self.config.balanced:  # negatives: the positives' pieces relocated, the first kept half the time
+            return self._balance(k4, x_pos, num_traj, traj_len, keep_first=share), y
         # Negatives: fresh pieces, where the first may be one of y's (a partial overlap).
         x_neg = self._bag_pieces(k4, n, num_traj, traj_len, _randint(k5, (n,), 1, k // 2 + 1))
-        share = jax.random.bernoulli(k6, 0.5, (n,))[:, None] & (jnp.arange(k)[None, :] == 0)
+        share = share[:, None] & (jnp.arange(k)[None, :] == 0)
         x_neg = Pieces(
             jnp.where(share, y.traj[:, :1], x_neg.traj),
             jnp.where(share, y.start[:, :1], x_neg.start),

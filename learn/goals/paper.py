@@ -3,8 +3,14 @@
 Paper section 2 and A.3: observations are encoded (MLP or Nature CNN), a GRU (256) reads the sequence, a
 discrete-VAE head (two hidden layers) gives 16 categoricals of 16 classes whose one-hot samples (straight-
 through gradients) are the goal ``g`` (256 floats). ``E(x, y) = sigmoid(MLP([x, y]))`` says "x is more
-concrete than y" and is trained with BCE on subset pairs; during a warm-up (A.4) single observations are also
-reconstructed from their goals and the categoricals are pulled towards uniform with a loosening weight.
+concrete than y" and is trained with BCE on subset pairs. During a warm-up (A.4, 50,000 env steps) single
+observations are also reconstructed from their goals (a unit-variance Gaussian log-likelihood summed over the
+observation's dimensions, as in the discrete VAE the paper builds on), and a KL constraint to the uniform
+distribution holds the categoricals, loosening as free bits: each categorical's KL costs nothing below a bound
+that grows from 0 to ``ln K`` (``kl_free_nats``) over the warm-up, so that the constraint is gone once it ends. A
+1 % uniform mix in every categorical keeps the straight-through gradient alive on saturated ones. ``PaperConfig``
+names each of these and the departures (``recon_after_warmup``, ``usage_weight``); ``docs/results/paper_space.md``
+measures them.
 
 Join / meet are found by gradient ascent on ``sum_i log E(g_i, g)`` / ``sum_i log E(g, g_i)`` over relaxed
 (softmax) goals from several random starts (the best start is kept).
@@ -137,6 +143,15 @@ class PaperNet(nn.Module):
         return self.energy_logit(g, g), self.decode(g)
 
 
+def mix_uniform(logits, unimix: float):
+    """Log-probabilities ``f32[..., K]`` of ``(1 - unimix) softmax(logits) + unimix / K``: every class keeps at least
+    ``unimix / K`` of the mass, so that a saturated categorical still passes a gradient."""
+    if not unimix:
+        return jax.nn.log_softmax(logits, axis=-1)
+    probs = (1.0 - unimix) * jax.nn.softmax(logits, axis=-1) + unimix / logits.shape[-1]
+    return jnp.log(probs)
+
+
 def straight_through(key, logits):
     """One-hot samples ``f32[N, C, K]`` of the categoricals with the gradient of their probabilities."""
     probs = jax.nn.softmax(logits, axis=-1)
@@ -149,11 +164,21 @@ def mode(logits):
     return jax.nn.one_hot(jnp.argmax(logits, axis=-1), logits.shape[-1])
 
 
+def categorical_kl(logits):
+    """``f32[N, C]``: KL(q || uniform) of each categorical of each row, in nats."""
+    logp = jax.nn.log_softmax(logits, axis=-1)
+    return jnp.sum(jnp.exp(logp) * (logp + jnp.log(logits.shape[-1])), axis=-1)
+
+
 def kl_to_uniform(logits):
     """Mean over rows of the summed KL(q || uniform) of the categoricals, in nats."""
-    logp = jax.nn.log_softmax(logits, axis=-1)
-    kl = jnp.sum(jnp.exp(logp) * (logp + jnp.log(logits.shape[-1])), axis=-1)  # f32[N, C]
-    return jnp.mean(jnp.sum(kl, axis=-1))
+    return jnp.mean(jnp.sum(categorical_kl(logits), axis=-1))
+
+
+def free_bits_kl(logits, bound):
+    """Mean over rows of ``sum_c max(KL_c, bound)``: each categorical's KL to uniform costs nothing (and passes no
+    gradient) below ``bound`` nats."""
+    return jnp.mean(jnp.sum(jnp.maximum(categorical_kl(logits), bound), axis=-1))
 
 
 def usage_deficit(logits):
@@ -192,7 +217,7 @@ class PaperGoalSpace(GoalSpace):
 
     def pool(self, params, feats, mask):
         logits = self._code_logits(params, feats, mask)
-        return mode(logits).reshape(logits.shape[0], -1)
+        return mode(logits).reshape(logits.shape[0], -1)  # the uniform mix moves no argmax
 
     def log_energy(self, params, x, y):
         logit = self._energy_logits(params, x, y)
@@ -201,13 +226,25 @@ class PaperGoalSpace(GoalSpace):
     def energy(self, params, x, y):
         return jax.nn.sigmoid(self._energy_logits(params, x, y))
 
+    def code_logits(self, logits):
+        """The categoricals' logits with the uniform mix (``config.unimix``) applied: what is sampled and coded."""
+        return mix_uniform(logits, self.config.unimix)
+
+    def code_probs(self, params, obs):
+        """``f32[N, C, K]``: the categoricals' probabilities of single observations ``obs: [N, *obs_shape]``."""
+        feats = self.features(params, obs[:, None])
+        return jnp.exp(self.code_logits(self._code_logits(params, feats, jnp.ones(obs.shape[:1] + (1,), bool))))
+
     def warmup_weights(self, step):
-        """``(reconstruction weight, KL weight)`` at ``step`` env steps."""
+        """``(reconstruction weight, KL weight, KL bound)`` at ``step`` env steps: the bound (nats per categorical)
+        of ``free_bits``, 0 under ``fade``."""
         cfg = self.config
-        if cfg.warmup_env_steps == 0:
-            return jnp.float32(0.0), jnp.float32(0.0)
-        frac = jnp.clip(1.0 - step / cfg.warmup_env_steps, 0.0, 1.0)
-        return cfg.recon_weight * (step < cfg.warmup_env_steps), cfg.kl_weight * frac
+        progress = jnp.clip(step / max(cfg.warmup_env_steps, 1), 0.0, 1.0)  # 0 -> 1 over the warm-up
+        warm = step < cfg.warmup_env_steps
+        recon = jnp.where(warm, cfg.recon_weight, cfg.recon_after_warmup).astype(jnp.float32)
+        if cfg.kl_schedule == "fade":
+            return recon, jnp.float32(cfg.kl_weight) * (1.0 - progress), jnp.float32(0.0)
+        return recon, jnp.float32(cfg.kl_weight), jnp.float32(cfg.kl_bound) * progress
 
     def loss(self, params, traj_obs, traj_ids, key, step):
         """The BCE of the energy on subset pairs, plus, during the warm-up, the reconstruction of single
@@ -221,6 +258,7 @@ class PaperGoalSpace(GoalSpace):
         logits_x = self._gate_logits(params, flat, pairs.x_idx, pairs.x_mask)  # f32[N, C, K]
         logits_y = self._gate_logits(params, flat, pairs.y_idx, pairs.y_mask)
         n = cfg.batch_size
+        logits_x, logits_y = self.code_logits(logits_x), self.code_logits(logits_y)
         gx = straight_through(k_x, logits_x).reshape(n, -1)
         gy = straight_through(k_y, logits_y).reshape(n, -1)
         logit = self.net.apply(params, gx, gy, method=PaperNet.energy_logit)  # f32[N]
@@ -228,24 +266,27 @@ class PaperGoalSpace(GoalSpace):
 
         # Warm-up: reconstruct single observations from their goals; pull the categoricals towards uniform.
         pick = jax.random.randint(k_pick, (n,), 0, flat.shape[0])
-        single_logits = self._gate_logits(params, flat, pick[:, None], jnp.ones((n, 1), bool))
+        single_logits = self.code_logits(self._gate_logits(params, flat, pick[:, None], jnp.ones((n, 1), bool)))
         g_single = straight_through(k_single, single_logits).reshape(n, -1)
-        w_recon, w_kl = self.warmup_weights(step)
+        w_recon, w_kl, kl_bound = self.warmup_weights(step)
 
-        def reconstruction():
+        def reconstruction():  # f32[]: per observation, a unit-variance Gaussian NLL summed, or a mean square
             target = traj_obs.reshape((-1,) + self.obs_shape)[pick]
             if target.dtype == jnp.uint8:
                 target = target.astype(jnp.float32) / 255.0
-            return jnp.mean(jnp.square(self.net.apply(params, g_single, method=PaperNet.decode) - target))
+            err = jnp.square(self.net.apply(params, g_single, method=PaperNet.decode) - target).reshape(n, -1)
+            return jnp.mean(0.5 * jnp.sum(err, axis=1)) if cfg.recon_reduction == "sum" else jnp.mean(err)
 
-        # Past the warm-up its weight is 0 and so is its gradient: the decoder (most of an image update) is skipped.
+        # Where its weight is 0, so is its gradient: the decoder (most of an image update) is skipped.
         recon = jax.lax.cond(w_recon > 0, reconstruction, lambda: jnp.float32(0.0))
         all_logits = jnp.concatenate([logits_x, logits_y, single_logits])
         kl = kl_to_uniform(all_logits)
+        kl_loss = free_bits_kl(all_logits, kl_bound) if cfg.kl_schedule == "free_bits" else kl
         usage = usage_deficit(all_logits)
-        total = bce + w_recon * recon + w_kl * kl + cfg.usage_weight * usage
+        total = bce + w_recon * recon + w_kl * kl_loss + cfg.usage_weight * usage
         metrics = {"loss_bce": bce, "loss_recon": recon, "kl_uniform": kl, "usage_deficit": usage,
-                   "w_recon": w_recon, "w_kl": w_kl}  # fmt: skip
+                   "loss_kl": kl_loss, "w_recon": w_recon, "w_kl": w_kl, "kl_bound": kl_bound,
+                   "code_entropy": jnp.log(jnp.float32(cfg.num_classes)) - kl / cfg.num_categoricals}  # fmt: skip
         metrics.update(pair_metrics(jax.nn.sigmoid(logit), pairs))
         return total, metrics
 
@@ -277,8 +318,10 @@ class PaperGoalSpace(GoalSpace):
         outside = 1.0 - inside
         weight = self.config.join_minimality * inside.sum() / jnp.maximum(outside.sum(), 1.0)
 
+        feats = self.reward_goal_features(params, goals)  # f32[n, hidden]: the goals' half of the first layer, once
+
         def objective(g):  # f32[S, G] -> f32[S]
-            log_e, log_not_e = self.log_energy(params, goals[None], g[:, None])  # f32[S, n] each
+            log_e, log_not_e = jax.vmap(lambda t: self.reward_log_energy(params, feats, t[None], None))(g)  # [S, n]
             return jnp.sum(inside * log_e, axis=1) + weight * jnp.sum(outside * log_not_e, axis=1)
 
         g = self._ascend(params, objective, key)
