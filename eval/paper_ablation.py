@@ -54,8 +54,8 @@ RECIPES = {
     "faithful": dict(fields={"kl_free_nats": 1.0}, pairs={}, departs=""),
     "faithful_free2": dict(fields={"kl_free_nats": 2.0}, pairs={}, departs=""),
     "faithful_loosened": dict(fields={}, pairs={}, departs=""),
-    "recon_kept": dict(fields={"recon_after_warmup": 0.1}, pairs={},
-                       departs="reconstruction kept at 0.1 after the warm-up"),
+    "recon_kept": dict(fields={"recon_after_warmup": 0.1, "kl_free_nats": 1.0}, pairs={},
+                       departs="reconstruction kept at 0.1 after the warm-up (on the 1-nat bound)"),
     "usage": dict(fields={"usage_weight": 0.1}, pairs={}, departs="a code-usage term for the whole run"),
 }
 """Each recipe: ``fields`` of ``PaperConfig`` (beyond its defaults, the faithful recipe), ``pairs`` fields of its
