@@ -119,8 +119,10 @@ def heldout_pair_metrics(space, params, key, traj_obs, traj_ids, n: int = 2048) 
 def code_statistics(space, params, obs: jax.Array) -> dict:
     """For a space with categorical codes (``space.code_probs``): over single observations ``obs: [N, ...]``, the
     number of distinct confident codes (per observation, each categorical's argmax where its top probability
-    exceeds 0.5, else undecided; the code of no confident categorical is not counted), and the categoricals' mean
-    entropy (nats) and mean top probability. ``{}`` for other spaces."""
+    exceeds 0.5, else marked undecided; an observation with no confident categorical is not counted; two codes that
+    differ only in which categoricals are decided count apart, so this can exceed the distinct argmax codes, while
+    uniform ties count as none), and the categoricals' mean entropy (nats) and mean top probability. ``{}`` for
+    other spaces."""
     if not hasattr(space, "code_probs"):
         return {}
     probs = np.asarray(_chunked(jitted_method(space, "code_probs"), params, obs))  # f32[N, C, K]
