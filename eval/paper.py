@@ -18,9 +18,9 @@ kept, an interrupted goal model or pretraining run resumes from its last checkpo
    (``novel_rewards.{json,md}``, ``novel_rewards_star.png``; paper Figure 7).
 
 ``paper_run.json`` records the run's config; a folder holding another config is refused. ``--preset cpu`` fits
-this project's 2-core CPU (its budgets are in ``PRESETS`` and the README), ``--preset paper`` uses the paper's
-(A.3-A.4: for a GPU), ``--preset toy`` checks the pipeline in minutes; ``--until STAGE`` stops after that stage
-(a later call goes on from there); ``--seeds``, ``--goal-updates`` (one number
+this project's 2-core CPU (its budgets are in ``PRESETS`` and ``docs/results/README.md``), ``--preset paper``
+uses the paper's (A.3-A.4: for a GPU), ``--preset toy`` checks the pipeline in minutes; ``--until STAGE`` stops
+after that stage (a later call goes on from there); ``--seeds``, ``--goal-updates`` (one number
 for every learned space) and ``--pretrain-env-steps`` change the preset's budgets (recorded in ``paper_run.json``);
 FetchPush runs on the ``workspace`` camera unless ``--camera crl`` (``PAPER_ENV_FIELDS``); ``--layer-norm`` /
 ``--no-layer-norm`` and ``--explore-epsilon`` set every agent's LayerNorm and collection exploration (the ``cpu``
@@ -192,13 +192,14 @@ CPU_PRESETS = {
     "fetchpush": lambda: _cfg("fetchpush", lattice_updates=600, paper_updates=600, pretrain_env_steps=250_000,
                               seeds=1, observational_negative_feedback=False),
 }
-"""``--preset cpu`` per env: sized for about two hours on this project's 2-core CPU (see the README). Every goal
+"""``--preset cpu`` per env: sized for about two hours on this project's 2-core CPU. Every goal
 space gets the same number of updates and every agent the same env steps (no wall-clock budgets: a loaded
 machine changes how long a run takes, not what it computes). GridWorld: 20,000 CRL updates of 64 env steps per
 agent and seed; the maze: the paper's 500,000 env steps (7,812 updates of 64); FetchPush: 250,000 (3,906 updates
-of 64), a quarter of the paper's 1M, and one seed. With two seeds (``--seeds 2``) its run took 3.1 hours (README:
-its three agents' pretraining 34-36 minutes per seed, their novel rewards 47-48 minutes per seed, the observational
-agent's 12 adaptations 23-26 minutes of it); the seed-0 share of that run came to 1.7 hours."""
+of 64), a quarter of the paper's 1M, and one seed. With two seeds (``--seeds 2``) its run took 3.1 hours
+(``docs/results/fetchpush.md``: its three agents' pretraining 34-36 minutes per seed, their novel rewards 47-48
+minutes per seed, the observational agent's 12 adaptations 23-26 minutes of it); the seed-0 share of that run came
+to 1.7 hours."""
 
 
 PRETRAIN_POINTS = 20

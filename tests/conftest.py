@@ -1,12 +1,11 @@
 """Shared test settings: the ``slow`` marker (``make test`` runs every test; ``make test-fast`` skips the slow
-ones, which on 2026-12-17 still took over 12 minutes on this 2-core CPU beside other jobs: too many tests of
-10 s and more are not yet marked), one persistent XLA compilation cache for the whole session, so
-that a program compiled once (an env step inside an agent's update, say) is not compiled again for the next
-seed or the next test, and the groups of ``make test``'s two pytest-xdist workers (``--dist loadgroup``): a
-module's tests run in one worker, sharing its module fixtures and compiled functions, and each end-to-end
-pipeline of ``test_paper.py`` runs first in its env's group. Most of the suite's time is XLA
+ones, though too many tests of 10 s and more are not yet marked to make it much faster), one persistent XLA compilation
+cache for the whole session, so that a program compiled once (an env step inside an agent's update, say) is not compiled
+again for the next seed or the next test, and the groups of ``make test``'s two pytest-xdist workers (``--dist
+loadgroup``): a module's tests run in one worker, sharing its module fixtures and compiled functions, and each
+end-to-end pipeline of ``test_paper.py`` runs first in its env's group. Most of the suite's time is XLA
 compilation, which runs on one core: two workers keep both cores busy. (LLVM's optimisation passes off,
-``--xla_backend_optimization_level=0``, was measured once, on 2026-12-17, from a cold cache on a quiet machine:
+``--xla_backend_optimization_level=0``, was measured once from a cold cache on a quiet machine:
 the suite took 1,596 s with it and 2,160 s without; from a warm cache, without it, 804 s. With it and a warm
 cache is not measured (unoptimised code runs slower), so it is not on.)"""
 

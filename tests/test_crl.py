@@ -209,7 +209,7 @@ def test_free_bits_kl_moves_down_only_above_the_bound():
     tx = optax.adam(3e-3)
     opt = tx.init(actor)
     # The critic's parameters and the batch are arguments, not closed-over constants: jaxlib 0.10.2's CPU
-    # executables sometimes compute NaN from embedded constants (docs/architecture.md, "Closed-over arrays").
+    # executables sometimes compute NaN from embedded constants (docs/traps.md, "Closed-over arrays").
     step = jax.jit(lambda a, o, p, s, g: tx.update(
         jax.grad(lambda a: actor_loss(nets, a, p, s, g, None, loss)[0])(a), o, a))
     for _ in range(300):

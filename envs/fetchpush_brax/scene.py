@@ -23,7 +23,7 @@ Contacts: the block touches the table, the floor and the fingers; the gripper do
 ``z >= 0.42`` the ``gripper_link`` stays above a standing block's top. One finger box instead of two makes
 12 contacts (48 constraint rows) instead of 16 (64): 24 % more env steps per CPU second (B = 1024, state).
 
-Solver: Newton, 4 iterations (``docs/architecture.md``, "Known traps"), 4 line-search steps: MJX runs its line
+Solver: Newton, 4 iterations (``docs/traps.md``, "MJX / Brax on the 2-core CPU"), 4 line-search steps: MJX runs its line
 search as a scan of ``ls_iterations`` steps, each computed for every env under ``vmap`` however early it converged. 4
 steps instead of 8 gave identical rollouts of 64 envs over 25 block-pushing steps and, over 50 steps, the same
 block positions to 1 mm in 255 of 256 envs (the other's search hit the cap), for 17 % more env steps per CPU

@@ -281,9 +281,9 @@ CPU_SMALL_TUNED: dict[str, dict[str, object]] = {
 }
 """Per env, the fields its ``cpu-small`` agents take other than the config's defaults (``network.`` names a
 ``NetworkConfig`` field), each measured there. GridWorld: a LayerNorm before every hidden ReLU and a random action
-in 70% of the collection steps lifted goal success at 1.28M env steps (three seeds; README: "The LayerNorm and more
-exploration at the pipeline's budget") and within 300 s, where 0.7 held 0.95 on three seeds and 0.5 did not ("More
-exploration, with the LayerNorm, at 300 s"). On the other envs and presets they are unmeasured, and not changed."""
+in 70% of the collection steps lifted goal success at 1.28M env steps (three seeds; ``docs/history.md``,
+"GridWorld's default agents") and within 300 s, where 0.7 held 0.95 on three seeds and 0.5 did not ("The 300 s
+search" there). On the other envs and presets they are unmeasured, and not changed."""
 
 
 def _tuned(config: CRLConfig, env_name: str) -> CRLConfig:
@@ -323,8 +323,8 @@ def _sized(env_name: str, name: str) -> CRLConfig:
       that vector observations learn fast with, the critic of the maze's and FetchPush's agents fell within the
       first 100 updates to one constant logit, its InfoNCE ``log B``, and stayed there. With 3e-4 and 16 steps
       per update (the maze's until then) the maze's agent reached goal success 0.066 at 500,000 env steps, with 4
-      it reached 0.246 (random actions: 0.028; README, "The image envs' agents"); then each env's ``CPU_SMALL_TUNED``
-      fields (GridWorld's);
+      it reached 0.246 (random actions: 0.028; ``docs/history.md``, "The image agents' collapsed critic"); then
+      each env's ``CPU_SMALL_TUNED`` fields (GridWorld's);
     - ``tiny``: the env's smallest config (``envs.TINY``) and small nets;
     - ``paper`` (A.3-A.4: 256 envs, batch 2048 or 128 for images) and ``gpu`` (2048 envs).
     """

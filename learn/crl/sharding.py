@@ -26,7 +26,7 @@ CLI does with ``--coordinator``, ``--num-processes``, ``--process-id``: ``learn.
 lists every host's devices and :func:`make_mesh` spans them. Values that enter the program from one host (the
 seed's key, a restored checkpoint) become global arrays by :func:`place`; :func:`to_host` brings a global array's
 whole value to every host (checkpoints, evaluation). On one machine the processes talk through gloo, JAX's CPU
-collectives (README, "Scaling out"; ``tests/test_multihost.py``).
+collectives (the README's "Scaling out"; ``tests/test_multihost.py``).
 """
 
 from __future__ import annotations

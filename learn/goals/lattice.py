@@ -1,10 +1,10 @@
 """The lattice goal space: an order embedding (Vendrov et al. 2016) over min-pooled sets of observations.
 
-This project's own goal space, beyond the paper (whose GRU + discrete latent collapsed in our runs; see the
-README). Each observation maps to a non-negative vector ``f(o)`` (softplus); a sequence's goal is the element-wise
-min over its valid observations, so a larger set lies lower (is more abstract). ``E(x, y) = exp(-|max(0, y -
-x)|^2)`` says "x is more concrete than y": a true subset scores exactly 1 by construction. Join (the least
-abstract goal above a set) is the element-wise min, meet the element-wise max: both exact.
+This project's own goal space, beyond the paper (whose GRU + discrete latent collapsed in this project's
+first runs; ``docs/results/paper_space.md``). Each observation maps to a non-negative vector ``f(o)`` (softplus); a
+sequence's goal is the element-wise min over its valid observations, so a larger set lies lower (is more abstract).
+``E(x, y) = exp(-|max(0, y - x)|^2)`` says "x is more concrete than y": a true subset scores exactly 1 by construction.
+Join (the least abstract goal above a set) is the element-wise min, meet the element-wise max: both exact.
 """
 
 from __future__ import annotations

@@ -80,8 +80,8 @@ class PaperNet(nn.Module):
         once all of its sequences have ended: batches of pairs are mostly padding (GridWorld's ``y`` average 36
         of 128 steps), and a padded step leaves the state as it is either way. Each step is rematerialised in the
         gradient (``jax.checkpoint``): the scan then keeps only the states, not every gate of every block, and
-        the paper space's gradient took 250 instead of 460 ms (GridWorld, batch 256; README, "Speed on this
-        CPU")."""
+        the paper space's gradient took 250 instead of 460 ms (GridWorld, batch 256; ``docs/performance.md``, "The paper
+        space's training")."""
         cfg = self.config
         cell = self._gru_params()
         h_kernel = jnp.concatenate([cell[g]["kernel"] for g in ("hr", "hz", "hn")], axis=1)  # f32[H, 3H]
