@@ -22,7 +22,7 @@ class CRLDemoConfig:
     pretrain_env_steps: int = 192_000
     """Pretraining env steps per agent (3,000 updates of 64 at the ``cpu-small`` preset): the same experience and
     the same number of updates for every agent, however fast its goal space runs. 320,000 took ``make demo`` past
-    its 15 minutes on a slow day (goal success observational / lattice / paper 0.34 / 0.46 / 0.11 there, 0.36 /
+    its 15 minutes (goal success observational / lattice / paper 0.34 / 0.46 / 0.11 there, 0.36 /
     0.40 / 0.10 at this budget)."""
     latent_goals: GoalMode = "latent_sequence"
     """How the latent-goal agents relabel: with single observations and with sequences encoded by their space."""

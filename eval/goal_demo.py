@@ -38,7 +38,7 @@ class GoalDemoConfig:
     updates: int = 150
     """Updates of every goal space (the same optimisation budget for the lattice and the paper's space). The
     paper's GRU space is the demo's slow part (1.3 updates/s against the lattice's 16, and 10 s per reward to
-    encode): at 200 the whole ``make demo`` took 14:50 on a quiet machine, too close to its 15 minutes. The
+    encode): at 200 the whole ``make demo`` took 14:50, too close to its 15 minutes. The
     paper's spaces are trained on the first range only."""
     spaces: tuple[str, ...] = ("lattice", "paper")
     """The trained goal spaces (``lattice``, which every run has, ``paper``, ``paper_usage``); the observational

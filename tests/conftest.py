@@ -5,7 +5,7 @@ again for the next seed or the next test, and the groups of ``make test``'s two 
 loadgroup``): a module's tests run in one worker, sharing its module fixtures and compiled functions, and each
 end-to-end pipeline of ``test_paper.py`` runs first in its env's group. Most of the suite's time is XLA
 compilation, which runs on one core: two workers keep both cores busy. (LLVM's optimisation passes off,
-``--xla_backend_optimization_level=0``, was measured once from a cold cache on a quiet machine:
+``--xla_backend_optimization_level=0``, was measured once from a cold cache:
 the suite took 1,596 s with it and 2,160 s without; from a warm cache, without it, 804 s. With it and a warm
 cache is not measured (unoptimised code runs slower), so it is not on.)"""
 

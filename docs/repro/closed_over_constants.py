@@ -5,7 +5,7 @@ Each round builds the same jitted function afresh: the actor loss of ``tests/tes
 small CRL critic and actor; the critic's state-action encoder zeroed, so every action has the same Q), with the
 critic's parameters and the batch closed over, on the same inputs. A bad executable stays bad (calling it again
 gives NaN again), eager evaluation on the same arrays is finite, and the optimised HLO of bad and good
-executables is the same text. Measured on 2026-12-24 (AMD EPYC, 2 cores, nothing else running):
+executables is the same text. On a 2-core CPU with nothing else running:
 
 - closed over: 14 of 200 compiles gave NaN; closed over as numpy arrays (``--numpy``): 14 of 200;
 - passed as arguments (``--as-args``): 0 of 200;
