@@ -38,7 +38,7 @@ from eval.paper import PAPER_ENV_FIELDS
 from eval.plots import plt, save
 from learn.checkpoint import has_checkpoint
 from learn.cli import check_writable, run_cli
-from learn.goals import PaperConfig, RewardEncodingConfig
+from learn.goals import PaperConfig, RewardEncodingConfig, make_goal_space
 from learn.goals.train import RUN_STATE, default_config, load_goal_model, make_data, train
 from learn.records import read_record
 
@@ -73,25 +73,22 @@ def recipe_config(name: str, warmup_updates: int) -> PaperConfig:
                                **recipe["fields"])  # fmt: skip
 
 
-def head_norm(grads) -> float:
-    return float(jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads["params"]["head"]))))
-
-
 def make_term_gradients(space, trajectories_per_update: int):
     """``terms(params, obs, ids, key, env_steps) -> {term: (value, head gradient)}`` of the loss's three terms."""
 
-    def term(name):
-        def value(params, obs, ids, key, steps):
-            m = space.loss(params, obs, ids, key, steps)[1]
-            return {"bce": m["loss_bce"], "recon": m["w_recon"] * m["loss_recon"], "kl": m["w_kl"] * m["loss_kl"]}[name]
+    names = ("bce", "recon", "kl")
 
-        return jax.jit(jax.value_and_grad(value))
+    def values(params, obs, ids, key, steps):  # f32[3]: the terms, from one forward pass
+        m = space.loss(params, obs, ids, key, steps)[1]
+        stacked = jnp.stack([m["loss_bce"], m["w_recon"] * m["loss_recon"], m["w_kl"] * m["loss_kl"]])
+        return stacked, stacked
 
-    fns = {name: term(name) for name in ("bce", "recon", "kl")}
+    jacobian = jax.jit(jax.jacrev(values, has_aux=True))  # each leaf's gradient of every term: [3, ...]
 
     def terms(params, obs, ids, key, steps):
         pick = jax.random.choice(key, obs.shape[0], (trajectories_per_update,), replace=False)
-        return {name: fn(params, obs[pick], ids[pick], jax.random.fold_in(key, 1), steps) for name, fn in fns.items()}
+        grads, value = jacobian(params, obs[pick], ids[pick], jax.random.fold_in(key, 1), steps)
+        return {name: (value[i], jax.tree.map(lambda g, i=i: g[i], grads)) for i, name in enumerate(names)}
 
     return terms
 
@@ -186,13 +183,12 @@ def run_recipe(name: str, args, env_config) -> dict:
     else:
         k_data = jax.random.split(jax.random.key(config.seed), 4)[0]  # the data train() draws
         (obs, ids, _), _ = make_data(env, config, k_data)
-        terms_of = []
+        term_gradients = make_term_gradients(make_goal_space(config.goal_space, env.spec.obs_shape),
+                                             config.trajectories_per_update)  # fmt: skip
 
         def on_diagnostics(step, space, params, diagnostics):
-            if not terms_of:
-                terms_of.append(make_term_gradients(space, config.trajectories_per_update))
             steps = jnp.int32(step * space.config.env_steps_per_update)
-            terms = terms_of[0](params, obs, ids, jax.random.fold_in(jax.random.key(args.seed + 7), step), steps)
+            terms = term_gradients(params, obs, ids, jax.random.fold_in(jax.random.key(args.seed + 7), step), steps)
             points[step] = mechanism_point(step, diagnostics, terms)
             write_json(mech_path, {"recipe": name, "warmup_updates": args.warmup_updates,
                                    "points": [points[s] for s in sorted(points)]})  # fmt: skip

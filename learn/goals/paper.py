@@ -226,14 +226,14 @@ class PaperGoalSpace(GoalSpace):
     def energy(self, params, x, y):
         return jax.nn.sigmoid(self._energy_logits(params, x, y))
 
-    def code_logits(self, logits):
+    def mix(self, logits):
         """The categoricals' logits with the uniform mix (``config.unimix``) applied: what is sampled and coded."""
         return mix_uniform(logits, self.config.unimix)
 
     def code_probs(self, params, obs):
         """``f32[N, C, K]``: the categoricals' probabilities of single observations ``obs: [N, *obs_shape]``."""
         feats = self.features(params, obs[:, None])
-        return jnp.exp(self.code_logits(self._code_logits(params, feats, jnp.ones(obs.shape[:1] + (1,), bool))))
+        return jnp.exp(self.mix(self._code_logits(params, feats, jnp.ones(obs.shape[:1] + (1,), bool))))
 
     def warmup_weights(self, step):
         """``(reconstruction weight, KL weight, KL bound)`` at ``step`` env steps: the bound (nats per categorical)
@@ -258,7 +258,7 @@ class PaperGoalSpace(GoalSpace):
         logits_x = self._gate_logits(params, flat, pairs.x_idx, pairs.x_mask)  # f32[N, C, K]
         logits_y = self._gate_logits(params, flat, pairs.y_idx, pairs.y_mask)
         n = cfg.batch_size
-        logits_x, logits_y = self.code_logits(logits_x), self.code_logits(logits_y)
+        logits_x, logits_y = self.mix(logits_x), self.mix(logits_y)
         gx = straight_through(k_x, logits_x).reshape(n, -1)
         gy = straight_through(k_y, logits_y).reshape(n, -1)
         logit = self.net.apply(params, gx, gy, method=PaperNet.energy_logit)  # f32[N]
@@ -266,7 +266,7 @@ class PaperGoalSpace(GoalSpace):
 
         # Warm-up: reconstruct single observations from their goals; pull the categoricals towards uniform.
         pick = jax.random.randint(k_pick, (n,), 0, flat.shape[0])
-        single_logits = self.code_logits(self._gate_logits(params, flat, pick[:, None], jnp.ones((n, 1), bool)))
+        single_logits = self.mix(self._gate_logits(params, flat, pick[:, None], jnp.ones((n, 1), bool)))
         g_single = straight_through(k_single, single_logits).reshape(n, -1)
         w_recon, w_kl, kl_bound = self.warmup_weights(step)
 
